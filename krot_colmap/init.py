@@ -1,0 +1,93 @@
+"""Starting translations and points from rotations and observations alone.
+
+The linear known-rotation solve (:mod:`krot_colmap.kernels.linear`), reweighted
+by the inverse depths of the previous solve so that its rows approach the pixel
+errors, followed by a depth repair that moves any image back along its optical
+axis until every observation lies strictly in front of it.  No convex solver,
+no initial poses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kernels.linear import back_substitute, schur_system
+from .kernels.residuals import depths
+from .problem import Problem
+
+
+def linear_solve(
+    problem: Problem, fixed_image: int = 0, reweight_iters: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear least-squares start with ``t[fixed_image] = 0`` and mean depth 1.
+
+    Returns
+    -------
+    t : (n_images, 3) float64.  X : (n_points, 3) float64.
+    """
+    p = problem
+    cam_index = np.full(p.n_images, -1, dtype=np.int64)
+    free = np.array([j for j in range(p.n_images) if j != fixed_image], dtype=np.int64)
+    cam_index[free] = np.arange(free.size)
+    weight = np.ones(p.n_obs)
+    t = np.zeros((p.n_images, 3))
+    X = np.zeros((p.n_points, 3))
+    dep = np.empty(p.n_obs)
+    for _ in range(reweight_iters + 1):
+        S, rhs, Hkk_inv, sk = schur_system(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs,
+            weight, cam_index, free.size,
+        )  # fmt: skip
+        reg = 1e-12 * np.trace(S) / max(S.shape[0], 1)
+        S[np.diag_indices_from(S)] += reg
+        try:
+            z = np.linalg.solve(S, rhs)
+        except np.linalg.LinAlgError:
+            z = np.linalg.lstsq(S, rhs, rcond=None)[0]
+        t[:] = 0.0
+        t[free] = z.reshape(-1, 3)
+        back_substitute(
+            p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, weight, t, Hkk_inv, sk, X
+        )
+        depths(p.R, p.obs_image, p.obs_point, t, X, dep)
+        total = dep.sum()
+        if not np.isfinite(total) or total == 0.0:
+            break
+        s = p.n_obs / total
+        t *= s
+        X *= s
+        dep *= s
+        weight = 1.0 / np.maximum(np.abs(dep), 1e-3)
+    return t, X
+
+
+def repair_depths(
+    problem: Problem, t: np.ndarray, X: np.ndarray, margin: float = 1e-3
+) -> int:
+    """Move images back along their optical axes until every depth >= margin.
+
+    ``margin`` is relative to the median absolute depth.  Works in place on
+    ``t``; returns the number of images moved.
+    """
+    p = problem
+    dep = np.empty(p.n_obs)
+    depths(p.R, p.obs_image, p.obs_point, t, X, dep)
+    scale = float(np.median(np.abs(dep))) if dep.size else 1.0
+    if not np.isfinite(scale) or scale <= 0:
+        scale = 1.0
+    need = margin * scale
+    min_dep = np.full(p.n_images, np.inf)
+    np.minimum.at(min_dep, p.obs_image, dep)
+    move = np.flatnonzero(min_dep < need)
+    t[move, 2] += need - min_dep[move]
+    return int(move.size)
+
+
+def initial_solution(problem: Problem, fixed_image: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Linear solve, then depth repair: every depth strictly positive."""
+    t, X = linear_solve(problem, fixed_image)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(X))):
+        t = np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0)
+        X = np.nan_to_num(X, nan=0.0, posinf=0.0, neginf=0.0)
+    repair_depths(problem, t, X)
+    return t, X

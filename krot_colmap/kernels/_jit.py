@@ -1,0 +1,29 @@
+"""The one place where numba's compilation flags are chosen.
+
+Every kernel is compiled with ``cache=True`` (no recompilation across runs),
+``nogil=True`` and without fastmath: fastmath changes how NaN and inf behave in
+max/min reductions, which the solver relies on (a point behind a camera has an
+infinite residual).
+"""
+
+from __future__ import annotations
+
+import os
+
+# OpenMP threads that spin-wait between parallel regions starve each other when
+# the cores are shared (a busy laptop, CI): a 0.03 ms kernel took 7 ms there.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
+
+_FLAGS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+
+
+def jit(func):
+    """Compile ``func`` as a serial kernel with the project-wide flags."""
+    return numba.njit(**_FLAGS)(func)
+
+
+def pjit(func):
+    """Compile ``func`` as a parallel kernel (``prange`` loops) with the flags."""
+    return numba.njit(parallel=True, **_FLAGS)(func)

@@ -1,0 +1,168 @@
+"""The fast descent method (FDM) for one 3-variable sub-problem.
+
+Both sub-problems of resection-intersection have the form
+``min_x max_i ||A_i x + b_i||_p / (c_i . x + d_i)`` with ``x`` in R^3 (the seed
+paper's eq. 1).  FDM repeats: take the epsilon-active pieces (value within a
+relative ``eps`` of the max), normalise their negative gradients, move along
+the centre of their minimum enclosing ball by an exact line search.  ``eps``
+shrinks when the ball's centre is (numerically) the origin or a step brings
+no decrease; the loop ends at ``eps_min``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import jit
+from .line_search import line_search
+from .meb import meb_center
+from .residuals import num_pieces, piece_signs
+
+FDM_EPS_START = 1e-2
+FDM_EPS_MIN = 1e-7
+FDM_TOL_CENTER = 1e-9
+FDM_MAX_ITER = 200
+LS_REL_TOL = 1e-10
+LS_MAX_ITER = 60
+
+
+@jit
+def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
+    """Minimise the max residual of one sub-problem in place.
+
+    Parameters
+    ----------
+    A : (>= n, 2, 3) float64.  b : (>= n, 2) float64.
+    c : (>= n, 3) float64.  d : (>= n,) float64.
+    n : int number of residuals.
+    x : (3,) float64 start with every depth ``c_i . x + d_i > 0``; written.
+    norm : int norm code.
+    eps_start, eps_min : floats, relative active-set tolerance schedule.
+    tol_center : float, an MEB centre shorter than this counts as the origin.
+    max_iter : int, cap on descent steps.
+
+    Returns
+    -------
+    (f, iterations) : the final max residual and the number of steps taken.
+    """
+    P = num_pieces(norm)
+    G = np.empty((n * P, 3))
+    u0 = np.empty((n, 2))
+    u1 = np.empty((n, 2))
+    z = np.empty(n)
+    w = np.empty(n)
+    m = np.empty(3)
+    xp1 = x.copy()  # position after the previous step
+    xp2 = x.copy()  # two steps back
+    eps = eps_start
+    alpha_hint = 0.0
+    f = 0.0
+    steps = 0
+    for _ in range(max_iter):
+        f = -np.inf
+        for i in range(n):
+            u0[i, 0] = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
+            u0[i, 1] = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
+            z[i] = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+        for i in range(n):
+            if z[i] <= 0.0:
+                return np.inf, steps
+            if norm == 2:
+                v = math.sqrt(u0[i, 0] ** 2 + u0[i, 1] ** 2) / z[i]
+            elif norm == 1:
+                v = (abs(u0[i, 0]) + abs(u0[i, 1])) / z[i]
+            else:
+                v = max(abs(u0[i, 0]), abs(u0[i, 1])) / z[i]
+            f = max(f, v)
+        if f <= 0.0:
+            break
+        thresh = f * (1.0 - eps)
+        k = 0
+        for i in range(n):
+            inv = 1.0 / z[i]
+            for q in range(P):
+                if norm == 2:
+                    nu = math.sqrt(u0[i, 0] ** 2 + u0[i, 1] ** 2)
+                    val = nu * inv
+                    if val < thresh or nu == 0.0:
+                        continue
+                    s1 = u0[i, 0] / nu
+                    s2 = u0[i, 1] / nu
+                else:
+                    s1, s2 = piece_signs(norm, q)
+                    val = (s1 * u0[i, 0] + s2 * u0[i, 1]) * inv
+                    if val < thresh:
+                        continue
+                g0 = -(s1 * A[i, 0, 0] + s2 * A[i, 1, 0] - val * c[i, 0]) * inv
+                g1 = -(s1 * A[i, 0, 1] + s2 * A[i, 1, 1] - val * c[i, 1]) * inv
+                g2 = -(s1 * A[i, 0, 2] + s2 * A[i, 1, 2] - val * c[i, 2]) * inv
+                gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+                if gn == 0.0:
+                    continue
+                G[k, 0] = g0 / gn
+                G[k, 1] = g1 / gn
+                G[k, 2] = g2 / gn
+                k += 1
+        if k == 0:
+            break
+        mn = meb_center(G, k, m)
+        if mn <= tol_center:
+            if eps <= eps_min:
+                break
+            eps = max(eps * 0.1, eps_min)
+            continue
+        d0 = m[0] / mn
+        d1 = m[1] / mn
+        d2 = m[2] / mn
+        for i in range(n):
+            u1[i, 0] = A[i, 0, 0] * d0 + A[i, 0, 1] * d1 + A[i, 0, 2] * d2
+            u1[i, 1] = A[i, 1, 0] * d0 + A[i, 1, 1] * d1 + A[i, 1, 2] * d2
+            w[i] = c[i, 0] * d0 + c[i, 1] * d1 + c[i, 2] * d2
+        alpha, f_new, _ = line_search(
+            u0, u1, z, w, n, norm, alpha_hint, LS_REL_TOL, LS_MAX_ITER
+        )
+        if not (f_new < f * (1.0 - 1e-14)) or alpha <= 0.0:
+            if eps <= eps_min:
+                break
+            eps = max(eps * 0.1, eps_min)
+            continue
+        x[0] += alpha * d0
+        x[1] += alpha * d1
+        x[2] += alpha * d2
+        alpha_hint = alpha
+        f = f_new
+        steps += 1
+        if steps >= 2:
+            # PARTAN: search along x_k - x_{k-2}, the valley the MEB steps zigzag in
+            v0 = x[0] - xp2[0]
+            v1 = x[1] - xp2[1]
+            v2 = x[2] - xp2[2]
+            vn = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            if vn > 0.0:
+                v0 /= vn
+                v1 /= vn
+                v2 /= vn
+                for i in range(n):
+                    u0[i, 0] = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
+                    u0[i, 1] = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
+                    z[i] = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+                    u1[i, 0] = A[i, 0, 0] * v0 + A[i, 0, 1] * v1 + A[i, 0, 2] * v2
+                    u1[i, 1] = A[i, 1, 0] * v0 + A[i, 1, 1] * v1 + A[i, 1, 2] * v2
+                    w[i] = c[i, 0] * v0 + c[i, 1] * v1 + c[i, 2] * v2
+                beta, f_acc, _ = line_search(
+                    u0, u1, z, w, n, norm, vn, LS_REL_TOL, LS_MAX_ITER
+                )
+                if beta > 0.0 and f_acc < f:
+                    x[0] += beta * v0
+                    x[1] += beta * v1
+                    x[2] += beta * v2
+                    f = f_acc
+        xp2[0] = xp1[0]
+        xp2[1] = xp1[1]
+        xp2[2] = xp1[2]
+        xp1[0] = x[0]
+        xp1[1] = x[1]
+        xp1[2] = x[2]
+    return f, steps

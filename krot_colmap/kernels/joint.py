@@ -1,0 +1,172 @@
+"""Joint descent over all translations and points, and the optimality certificate.
+
+Block coordinate descent on a max function can stall where neither block alone
+can improve.  The joint step applies the same minimum-enclosing-ball idea to the
+whole problem: the epsilon-active pieces of the global maximum, their joint
+normalised negative gradients (each touches one image and one point, six
+entries), the min-norm point of their hull from Wolfe's algorithm on the sparse
+Gram matrix, and an exact line search over every observation the step moves.
+
+The same min-norm point is the certificate: if zero lies in the hull of the
+normalised gradients of pieces that are all >= (1 - eps) * max, then for any
+other solution some of those pieces does not decrease (pseudo-convexity), so
+the optimum is at least (1 - eps) * max.  Its residual ``||m||`` is reported.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import jit
+from .line_search import line_search
+from .meb import min_norm_point_gram
+from .residuals import num_pieces, piece_signs, project_numerator
+
+
+@jit
+def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thresh,
+                     fixed_image):  # fmt: skip
+    """Normalised negative joint gradients of the pieces at or above ``thresh``.
+
+    Parameters
+    ----------
+    R : (n_images, 3, 3).  focal : (n_images, 2).  uv : (n_obs, 2).
+    obs_image, obs_point : (n_obs,) int64.  t : (n_images, 3).  X : (n_points, 3).
+    norm : int.  cand : (n_cand,) int64 candidate observations.
+    thresh : float, pieces below it are left out.
+    fixed_image : int, image whose translation is held (its t-gradient is 0).
+
+    Returns
+    -------
+    obs : (K,) int64 observation of each piece.
+    grad : (K, 6) float64 unit vectors ``(d/dt_j, d/dX_k)``, negative gradients.
+    value : (K,) float64 piece values.
+    """
+    P = num_pieces(norm)
+    n_c = cand.shape[0]
+    obs = np.empty(n_c * P, dtype=np.int64)
+    grad = np.empty((n_c * P, 6))
+    value = np.empty(n_c * P)
+    K = 0
+    for r in range(n_c):
+        i = cand[r]
+        j = obs_image[i]
+        k = obs_point[i]
+        u1, u2, a3 = project_numerator(R[j], focal[j], uv[i], X[k], t[j])
+        if a3 <= 0.0:
+            continue
+        for q in range(P):
+            if norm == 2:
+                nu = math.sqrt(u1 * u1 + u2 * u2)
+                if nu == 0.0:
+                    continue
+                s1 = u1 / nu
+                s2 = u2 / nu
+                val = nu / a3
+            else:
+                s1, s2 = piece_signs(norm, q)
+                val = (s1 * u1 + s2 * u2) / a3
+            if val < thresh:
+                continue
+            # d val / d a, with u = F (x_n a3 - a12)
+            fx = focal[j, 0]
+            fy = focal[j, 1]
+            ga0 = -s1 * fx / a3
+            ga1 = -s2 * fy / a3
+            ga2 = (s1 * fx * uv[i, 0] + s2 * fy * uv[i, 1] - val) / a3
+            g = np.empty(6)
+            if j == fixed_image:
+                g[0] = 0.0
+                g[1] = 0.0
+                g[2] = 0.0
+            else:
+                g[0] = -ga0
+                g[1] = -ga1
+                g[2] = -ga2
+            for col in range(3):
+                g[3 + col] = -(R[j, 0, col] * ga0 + R[j, 1, col] * ga1 + R[j, 2, col] * ga2)
+            gn = 0.0
+            for e in range(6):
+                gn += g[e] * g[e]
+            gn = math.sqrt(gn)
+            if gn == 0.0:
+                continue
+            for e in range(6):
+                grad[K, e] = g[e] / gn
+            obs[K] = i
+            value[K] = val
+            K += 1
+    return obs[:K].copy(), grad[:K].copy(), value[:K].copy()
+
+
+@jit
+def joint_min_norm(obs, grad, obs_image, obs_point, max_iter):
+    """Min-norm point of the hull of sparse joint gradients.
+
+    Parameters
+    ----------
+    obs : (K,) int64.  grad : (K, 6) unit vectors from :func:`active_gradients`.
+    obs_image, obs_point : (n_obs,) int64.  max_iter : int.
+
+    Returns
+    -------
+    weights : (K,) float64 convex weights.
+    norm_m : float, the norm of the min-norm point (the certificate residual).
+    """
+    K = obs.shape[0]
+    gram = np.zeros((K, K))
+    for a in range(K):
+        ja = obs_image[obs[a]]
+        ka = obs_point[obs[a]]
+        for b in range(a, K):
+            s = 0.0
+            if obs_image[obs[b]] == ja:
+                s += grad[a, 0] * grad[b, 0] + grad[a, 1] * grad[b, 1] + grad[a, 2] * grad[b, 2]
+            if obs_point[obs[b]] == ka:
+                s += grad[a, 3] * grad[b, 3] + grad[a, 4] * grad[b, 4] + grad[a, 5] * grad[b, 5]
+            gram[a, b] = s
+            gram[b, a] = s
+    weights = np.empty(K)
+    sq = min_norm_point_gram(gram, K, weights, max_iter)
+    return weights, math.sqrt(max(sq, 0.0))
+
+
+@jit
+def joint_line_search(R, focal, uv, obs_image, obs_point, t, X, dt, dX, moved, norm,
+                      rel_tol, max_iter):  # fmt: skip
+    """Exact step along ``(dt, dX)`` over the observations it moves.
+
+    Parameters
+    ----------
+    R, focal, uv, obs_image, obs_point, t, X : as in :func:`active_gradients`.
+    dt : (n_images, 3), dX : (n_points, 3) the direction.
+    moved : (n_moved,) int64 observations whose image or point moves.
+    norm : int.  rel_tol, max_iter : line-search settings.
+
+    Returns
+    -------
+    (alpha, f_alpha) : step and the max over the moved observations there.
+    """
+    n = moved.shape[0]
+    u0 = np.empty((n, 2))
+    u1 = np.empty((n, 2))
+    z = np.empty(n)
+    w = np.empty(n)
+    for r in range(n):
+        i = moved[r]
+        j = obs_image[i]
+        k = obs_point[i]
+        p1, p2, a3 = project_numerator(R[j], focal[j], uv[i], X[k], t[j])
+        u0[r, 0] = p1
+        u0[r, 1] = p2
+        z[r] = a3
+        da0 = R[j, 0, 0] * dX[k, 0] + R[j, 0, 1] * dX[k, 1] + R[j, 0, 2] * dX[k, 2] + dt[j, 0]
+        da1 = R[j, 1, 0] * dX[k, 0] + R[j, 1, 1] * dX[k, 1] + R[j, 1, 2] * dX[k, 2] + dt[j, 1]
+        da2 = R[j, 2, 0] * dX[k, 0] + R[j, 2, 1] * dX[k, 1] + R[j, 2, 2] * dX[k, 2] + dt[j, 2]
+        u1[r, 0] = focal[j, 0] * (uv[i, 0] * da2 - da0)
+        u1[r, 1] = focal[j, 1] * (uv[i, 1] * da2 - da1)
+        w[r] = da2
+    alpha, f, _ = line_search(u0, u1, z, w, n, norm, 0.0, rel_tol, max_iter)
+    return alpha, f

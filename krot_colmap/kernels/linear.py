@@ -1,0 +1,147 @@
+"""The linear known-rotation solve, points eliminated by Schur complement.
+
+Each observation gives two rows of ``w_i F (x_n a3 - a12) = 0`` with
+``a = R_j X_k + t_j``, linear in the unknowns.  With the gauge ``t_fixed = 0``
+and the scale ``sum of depths = n_obs``, the least-squares solution is
+``z = H^-1 s`` rescaled, where ``H = J^T J`` and ``s`` is the gradient of the
+sum of depths.  Points are eliminated per 3x3 block, leaving a dense system in
+the translations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import jit
+
+
+@jit
+def _obs_rows(R, focal, uv, i, j, wt):
+    """Rows ``B`` (2x3) of one observation in ``a``: ``B a = w F (x_n a3 - a12)``."""
+    B = np.zeros((2, 3))
+    B[0, 0] = -wt * focal[j, 0]
+    B[0, 2] = wt * focal[j, 0] * uv[i, 0]
+    B[1, 1] = -wt * focal[j, 1]
+    B[1, 2] = wt * focal[j, 1] * uv[i, 1]
+    return B
+
+
+@jit
+def _inv3(M):
+    """Inverse of a 3x3 matrix by cofactors (no LAPACK needed)."""
+    inv = np.empty((3, 3))
+    inv[0, 0] = M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]
+    inv[0, 1] = M[0, 2] * M[2, 1] - M[0, 1] * M[2, 2]
+    inv[0, 2] = M[0, 1] * M[1, 2] - M[0, 2] * M[1, 1]
+    inv[1, 0] = M[1, 2] * M[2, 0] - M[1, 0] * M[2, 2]
+    inv[1, 1] = M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
+    inv[1, 2] = M[0, 2] * M[1, 0] - M[0, 0] * M[1, 2]
+    inv[2, 0] = M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]
+    inv[2, 1] = M[0, 1] * M[2, 0] - M[0, 0] * M[2, 1]
+    inv[2, 2] = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    det = M[0, 0] * inv[0, 0] + M[0, 1] * inv[1, 0] + M[0, 2] * inv[2, 0]
+    if det == 0.0:
+        det = 1e-300
+    return inv / det
+
+
+@jit
+def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam_index,
+                 n_free):  # fmt: skip
+    """Reduced normal equations in the free translations.
+
+    Parameters
+    ----------
+    R : (n_images, 3, 3).  focal : (n_images, 2).  uv : (n_obs, 2).
+    obs_image, obs_point : (n_obs,) int64.  pt_ptr, pt_obs : CSR by point.
+    weight : (n_obs,) float64 row weights (1 / depth of a previous solve).
+    cam_index : (n_images,) int64 position of each image's translation among
+        the free ones, -1 for the fixed image.
+    n_free : int number of free images.
+
+    Returns
+    -------
+    S : (3 n_free, 3 n_free) reduced matrix.  rhs : (3 n_free,) reduced ``s``.
+    Hkk_inv : (n_points, 3, 3) inverse point blocks.  sk : (n_points, 3).
+    """
+    n_points = pt_ptr.shape[0] - 1
+    m = 3 * n_free
+    S = np.zeros((m, m))
+    rhs = np.zeros(m)
+    Hkk_inv = np.empty((n_points, 3, 3))
+    sk_all = np.empty((n_points, 3))
+    # camera diagonal blocks and their part of s
+    for i in range(uv.shape[0]):
+        j = obs_image[i]
+        c = cam_index[j]
+        if c < 0:
+            continue
+        B = _obs_rows(R, focal, uv, i, j, weight[i])
+        BtB = B.T @ B
+        for a in range(3):
+            for b in range(3):
+                S[3 * c + a, 3 * c + b] += BtB[a, b]
+        rhs[3 * c + 2] += 1.0
+    for k in range(n_points):
+        lo = pt_ptr[k]
+        hi = pt_ptr[k + 1]
+        n = hi - lo
+        Hkk = np.zeros((3, 3))
+        sk = np.zeros(3)
+        Htk = np.zeros((n, 3, 3))  # block (t_j, X_k) of each observation
+        for r in range(n):
+            i = pt_obs[lo + r]
+            j = obs_image[i]
+            B = _obs_rows(R, focal, uv, i, j, weight[i])
+            BtB = B.T @ B
+            Hkk += R[j].T @ BtB @ R[j]
+            Htk[r] = BtB @ R[j]
+            for a in range(3):
+                sk[a] += R[j, 2, a]
+        tr = Hkk[0, 0] + Hkk[1, 1] + Hkk[2, 2]
+        reg = 1e-10 * tr + 1e-300
+        for a in range(3):
+            Hkk[a, a] += reg
+        Hinv = _inv3(Hkk)
+        Hkk_inv[k] = Hinv
+        sk_all[k] = sk
+        Hs = Hinv @ sk
+        for r1 in range(n):
+            j1 = obs_image[pt_obs[lo + r1]]
+            c1 = cam_index[j1]
+            if c1 < 0:
+                continue
+            left = Htk[r1] @ Hinv
+            v = Htk[r1] @ Hs
+            for a in range(3):
+                rhs[3 * c1 + a] -= v[a]
+            for r2 in range(n):
+                j2 = obs_image[pt_obs[lo + r2]]
+                c2 = cam_index[j2]
+                if c2 < 0:
+                    continue
+                blk = left @ Htk[r2].T
+                for a in range(3):
+                    for b in range(3):
+                        S[3 * c1 + a, 3 * c2 + b] -= blk[a, b]
+    return S, rhs, Hkk_inv, sk_all
+
+
+@jit
+def back_substitute(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv, sk, X):
+    """Points from the translations: ``X_k = H_kk^-1 (s_k - H_kt t)``.
+
+    Parameters
+    ----------
+    t : (n_images, 3) solved translations.  Hkk_inv, sk : from
+        :func:`schur_system`.  X : (n_points, 3), written.
+    """
+    n_points = pt_ptr.shape[0] - 1
+    for k in range(n_points):
+        v = sk[k].copy()
+        for r in range(pt_ptr[k], pt_ptr[k + 1]):
+            i = pt_obs[r]
+            j = obs_image[i]
+            B = _obs_rows(R, focal, uv, i, j, weight[i])
+            v -= (B.T @ B @ R[j]).T @ t[j]
+        X[k] = Hkk_inv[k] @ v

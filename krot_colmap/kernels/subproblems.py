@@ -1,0 +1,161 @@
+"""One resection-intersection half-sweep, the independent sub-problems in parallel.
+
+``intersect_points`` re-solves every point's minimax triangulation with the
+translations fixed, ``resect_translations`` every image's translation with the
+points fixed.  Sub-problems are independent, so a ``prange`` loop runs them on
+all threads; each writes only its own row of the output.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from ._jit import jit, pjit
+from .fdm import fdm_solve
+
+
+@jit
+def _fill_point_problem(R, focal, uv, obs_image, t, obs, A, b, c, d):
+    """Residual data of one point's triangulation (variable ``X``).
+
+    ``a = R_j X + t_j``: ``A = F (x_n r3^T - R[:2])``, ``b = F (x_n t3 - t[:2])``,
+    ``c = r3``, ``d = t3``.
+
+    Parameters
+    ----------
+    R : (n_images, 3, 3).  focal : (n_images, 2).  uv : (n_obs, 2).
+    obs_image : (n_obs,) int64.  t : (n_images, 3).
+    obs : (n,) int64 observation indices of the point.
+    A : (>= n, 2, 3), b : (>= n, 2), c : (>= n, 3), d : (>= n,), written.
+    """
+    for r in range(obs.shape[0]):
+        i = obs[r]
+        j = obs_image[i]
+        fx = focal[j, 0]
+        fy = focal[j, 1]
+        x0 = uv[i, 0]
+        x1 = uv[i, 1]
+        for col in range(3):
+            A[r, 0, col] = fx * (x0 * R[j, 2, col] - R[j, 0, col])
+            A[r, 1, col] = fy * (x1 * R[j, 2, col] - R[j, 1, col])
+            c[r, col] = R[j, 2, col]
+        b[r, 0] = fx * (x0 * t[j, 2] - t[j, 0])
+        b[r, 1] = fy * (x1 * t[j, 2] - t[j, 1])
+        d[r] = t[j, 2]
+
+
+@jit
+def _fill_camera_problem(R, focal, uv, obs_point, X, j, obs, A, b, c, d):
+    """Residual data of one image's resection (variable ``t_j``).
+
+    ``a = t + y`` with ``y = R_j X_k``: ``A = F [[-1, 0, x0], [0, -1, x1]]``,
+    ``b = F (x_n y3 - y[:2])``, ``c = e3``, ``d = y3``.
+
+    Parameters
+    ----------
+    R, focal, uv : as in :func:`_fill_point_problem`.
+    obs_point : (n_obs,) int64.  X : (n_points, 3).  j : int image index.
+    obs : (n,) int64 observation indices of the image.
+    A, b, c, d : written.
+    """
+    fx = focal[j, 0]
+    fy = focal[j, 1]
+    for r in range(obs.shape[0]):
+        i = obs[r]
+        k = obs_point[i]
+        y0 = R[j, 0, 0] * X[k, 0] + R[j, 0, 1] * X[k, 1] + R[j, 0, 2] * X[k, 2]
+        y1 = R[j, 1, 0] * X[k, 0] + R[j, 1, 1] * X[k, 1] + R[j, 1, 2] * X[k, 2]
+        y2 = R[j, 2, 0] * X[k, 0] + R[j, 2, 1] * X[k, 1] + R[j, 2, 2] * X[k, 2]
+        x0 = uv[i, 0]
+        x1 = uv[i, 1]
+        A[r, 0, 0] = -fx
+        A[r, 0, 1] = 0.0
+        A[r, 0, 2] = fx * x0
+        A[r, 1, 0] = 0.0
+        A[r, 1, 1] = -fy
+        A[r, 1, 2] = fy * x1
+        b[r, 0] = fx * (x0 * y2 - y0)
+        b[r, 1] = fy * (x1 * y2 - y1)
+        c[r, 0] = 0.0
+        c[r, 1] = 0.0
+        c[r, 2] = 1.0
+        d[r] = y2
+
+
+@pjit
+def intersect_points(
+    R, focal, uv, obs_image, pt_ptr, pt_obs, t, X, norm,
+    eps_start, eps_min, tol_center, max_iter, f_out, iters_out,
+):  # fmt: skip
+    """Minimax triangulation of every point, translations fixed (Int_k).
+
+    Parameters
+    ----------
+    R : (n_images, 3, 3).  focal : (n_images, 2).  uv : (n_obs, 2).
+    obs_image : (n_obs,) int64.
+    pt_ptr : (n_points + 1,) int64, pt_obs : (n_obs,) int64: observations of
+        point ``k`` are ``pt_obs[pt_ptr[k]:pt_ptr[k + 1]]``.
+    t : (n_images, 3) fixed.  X : (n_points, 3) start, written in place.
+    norm : int.  eps_start, eps_min, tol_center, max_iter : FDM settings.
+    f_out : (n_points,) float64 written: each point's max residual.
+    iters_out : (n_points,) int64 written: FDM steps per point.
+    """
+    n_points = pt_ptr.shape[0] - 1
+    for k in prange(n_points):
+        lo = pt_ptr[k]
+        n = pt_ptr[k + 1] - lo
+        A = np.empty((n, 2, 3))
+        b = np.empty((n, 2))
+        c = np.empty((n, 3))
+        d = np.empty(n)
+        _fill_point_problem(R, focal, uv, obs_image, t, pt_obs[lo : lo + n], A, b, c, d)
+        x = X[k].copy()
+        f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+        if np.isfinite(f):
+            X[k, 0] = x[0]
+            X[k, 1] = x[1]
+            X[k, 2] = x[2]
+        f_out[k] = f
+        iters_out[k] = it
+
+
+@pjit
+def resect_translations(
+    R, focal, uv, obs_point, cam_ptr, cam_obs, X, t, fixed_image, norm,
+    eps_start, eps_min, tol_center, max_iter, f_out, iters_out,
+):  # fmt: skip
+    """Minimax translation of every image, points fixed (Res_j).
+
+    Parameters
+    ----------
+    R, focal, uv : as in :func:`intersect_points`.
+    obs_point : (n_obs,) int64.
+    cam_ptr : (n_images + 1,) int64, cam_obs : (n_obs,) int64 (CSR by image).
+    X : (n_points, 3) fixed.  t : (n_images, 3) start, written in place.
+    fixed_image : int, the image whose translation fixes the gauge (skipped;
+        -1 for none).
+    norm, eps_start, eps_min, tol_center, max_iter : as above.
+    f_out : (n_images,) float64, iters_out : (n_images,) int64, written.
+    """
+    n_images = cam_ptr.shape[0] - 1
+    for j in prange(n_images):
+        lo = cam_ptr[j]
+        n = cam_ptr[j + 1] - lo
+        if n == 0 or j == fixed_image:
+            f_out[j] = np.nan
+            iters_out[j] = 0
+            continue
+        A = np.empty((n, 2, 3))
+        b = np.empty((n, 2))
+        c = np.empty((n, 3))
+        d = np.empty(n)
+        _fill_camera_problem(R, focal, uv, obs_point, X, j, cam_obs[lo : lo + n], A, b, c, d)
+        x = t[j].copy()
+        f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+        if np.isfinite(f):
+            t[j, 0] = x[0]
+            t[j, 1] = x[1]
+            t[j, 2] = x[2]
+        f_out[j] = f
+        iters_out[j] = it

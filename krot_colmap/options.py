@@ -1,0 +1,34 @@
+"""Options of the solver, one frozen dataclass per step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolverOptions:
+    """Settings of the resection-intersection solve.
+
+    Attributes
+    ----------
+    norm : "2", "1" or "inf", the p of the pixel error norm.
+    max_sweeps : cap on resection-intersection sweeps.
+    stall_rel : a sweep that lowers the max error by less than this fraction
+        counts as a stall and hands over to joint descent steps.
+    joint_steps : joint descent steps per stall.
+    cert_eps : relative tolerance of the active set of the certificate; a
+        certificate at ``cert_eps`` bounds the optimum from below by
+        ``(1 - cert_eps)`` times the final max error.
+    cert_tol : largest norm of the min-norm point that counts as zero.
+    max_active : cap on the pieces in a joint step (the largest are kept).
+    threads : numba threads, 0 for all cores.
+    """
+
+    norm: str = "2"
+    max_sweeps: int = 500
+    stall_rel: float = 1e-3
+    joint_steps: int = 100
+    cert_eps: float = 5e-4
+    cert_tol: float = 1e-4
+    max_active: int = 64
+    threads: int = 0

@@ -1,0 +1,222 @@
+"""Resection-intersection driver: sweeps, stall escape, certificate.
+
+Each sweep triangulates every point and then resects every image with FDM.
+When a sweep lowers the max error by less than ``stall_rel`` the solver takes
+joint descent steps over all variables (:mod:`krot_colmap.kernels.joint`),
+which leave the stall, and it stops only when the joint certificate holds: zero
+in the hull of the normalised gradients of the pieces within ``cert_eps`` of the
+maximum.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from .kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
+from .kernels.joint import active_gradients, joint_line_search, joint_min_norm
+from .kernels.fdm import LS_MAX_ITER, LS_REL_TOL
+from .kernels.residuals import NORM_CODES, depths, reprojection_errors
+from .kernels.subproblems import intersect_points, resect_translations
+from .options import SolverOptions
+from .problem import Problem
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class SolveResult:
+    """Outcome of :func:`solve`.
+
+    Attributes
+    ----------
+    t : (n_images, 3) translations of ``cam_from_world`` (solver frame).
+    X : (n_points, 3) points (solver frame).
+    errors : (n_obs,) final per-observation errors in pixels.
+    history : max error at the start and after each sweep.
+    sweeps, joint_steps : counts.
+    certified : the certificate holds at ``cert_eps``.
+    stationarity : norm of the min-norm point of the certificate.
+    time_s : wall time of the solve.
+    fdm_steps : total FDM steps over all sub-problems.
+    """
+
+    t: np.ndarray
+    X: np.ndarray
+    errors: np.ndarray
+    history: list[float] = field(default_factory=list)
+    sweeps: int = 0
+    joint_steps: int = 0
+    certified: bool = False
+    stationarity: float = float("inf")
+    time_s: float = 0.0
+    fdm_steps: int = 0
+
+
+def residuals(problem: Problem, t: np.ndarray, X: np.ndarray, norm: str = "2") -> np.ndarray:
+    """(n_obs,) pixel errors of ``(t, X)``; ``inf`` where a depth is not positive."""
+    out = np.empty(problem.n_obs)
+    p = problem
+    reprojection_errors(
+        p.R, p.focal, p.uv, p.obs_image, p.obs_point,
+        np.ascontiguousarray(t, dtype=np.float64), np.ascontiguousarray(X, dtype=np.float64),
+        NORM_CODES[norm], out,
+    )  # fmt: skip
+    return out
+
+
+def observation_depths(problem: Problem, t: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(n_obs,) depth of every observation."""
+    out = np.empty(problem.n_obs)
+    depths(problem.R, problem.obs_image, problem.obs_point, t, X, out)
+    return out
+
+
+def _normalise_scale(problem: Problem, t: np.ndarray, X: np.ndarray) -> None:
+    """Rescale ``(t, X)`` in place to mean depth 1 (errors are unchanged)."""
+    mean = float(observation_depths(problem, t, X).mean())
+    if np.isfinite(mean) and mean > 0:
+        t /= mean
+        X /= mean
+
+
+class _Joint:
+    """Joint steps and the certificate over the whole problem."""
+
+    def __init__(self, problem: Problem, norm: int, fixed_image: int, max_active: int):
+        self.p = problem
+        self.norm = norm
+        self.fixed = fixed_image
+        self.max_active = max_active
+
+    def min_norm(self, t, X, err, eps):
+        p = self.p
+        f = float(err.max())
+        cand = np.flatnonzero(err >= f * (1.0 - eps))
+        if cand.size > self.max_active:
+            cand = cand[np.argsort(err[cand])[::-1][: self.max_active]]
+        obs, grad, _ = active_gradients(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm,
+            cand.astype(np.int64), f * (1.0 - eps), self.fixed,
+        )  # fmt: skip
+        weights, mnorm = joint_min_norm(obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size)
+        return obs, grad, weights, mnorm
+
+    def step(self, t, X, err, eps, tol):
+        """One joint step in place unless certified; returns (min-norm residual, moved?)."""
+        p = self.p
+        obs, grad, weights, mnorm = self.min_norm(t, X, err, eps)
+        if obs.size == 0 or mnorm <= tol:
+            return mnorm, False
+        dt = np.zeros_like(t)
+        dX = np.zeros_like(X)
+        wg = grad * (weights / mnorm)[:, None]
+        np.add.at(dt, p.obs_image[obs], wg[:, :3])
+        np.add.at(dX, p.obs_point[obs], wg[:, 3:])
+        moving_img = np.any(dt != 0.0, axis=1)
+        moving_pt = np.any(dX != 0.0, axis=1)
+        moved = np.flatnonzero(moving_img[p.obs_image] | moving_pt[p.obs_point]).astype(np.int64)
+        alpha, f_new = joint_line_search(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
+            LS_REL_TOL, LS_MAX_ITER,
+        )  # fmt: skip
+        if not alpha > 0.0 or not np.isfinite(f_new):
+            return mnorm, False
+        f_old = float(err.max())
+        t += alpha * dt
+        X += alpha * dX
+        return mnorm, f_new < f_old
+
+
+def solve(
+    problem: Problem,
+    t0: np.ndarray,
+    X0: np.ndarray,
+    options: SolverOptions | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> SolveResult:
+    """Minimise the max reprojection error over translations and points.
+
+    Parameters
+    ----------
+    problem : the rotations and tracks.
+    t0 : (n_images, 3), X0 : (n_points, 3): a start with positive depths.
+    options : solver settings.
+    progress : called as ``progress(sweep, max_error)`` after every sweep.
+
+    Returns
+    -------
+    SolveResult
+    """
+    opts = options or SolverOptions()
+    norm = NORM_CODES[opts.norm]
+    if opts.threads > 0:
+        numba.set_num_threads(min(opts.threads, numba.config.NUMBA_NUM_THREADS))
+    p = problem
+    tic = time.perf_counter()
+    t = np.ascontiguousarray(t0, dtype=np.float64).copy()
+    X = np.ascontiguousarray(X0, dtype=np.float64).copy()
+    _normalise_scale(p, t, X)
+    fixed = 0
+    joint = _Joint(p, norm, fixed, opts.max_active)
+    f_pts = np.empty(p.n_points)
+    it_pts = np.empty(p.n_points, dtype=np.int64)
+    f_cam = np.empty(p.n_images)
+    it_cam = np.empty(p.n_images, dtype=np.int64)
+    err = residuals(p, t, X, opts.norm)
+    f = float(err.max())
+    result = SolveResult(t=t, X=X, errors=err, history=[f])
+    fdm_args = (FDM_EPS_START, FDM_EPS_MIN, FDM_TOL_CENTER, FDM_MAX_ITER)
+    for sweep in range(1, opts.max_sweeps + 1):
+        intersect_points(
+            p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, norm,
+            *fdm_args, f_pts, it_pts,
+        )  # fmt: skip
+        resect_translations(
+            p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, fixed, norm,
+            *fdm_args, f_cam, it_cam,
+        )  # fmt: skip
+        result.fdm_steps += int(it_pts.sum() + it_cam.sum())
+        _normalise_scale(p, t, X)
+        err = residuals(p, t, X, opts.norm)
+        f_new = float(err.max())
+        stalled = not (f_new < f * (1.0 - opts.stall_rel))
+        f = f_new
+        if stalled:
+            certified = False
+            for _ in range(opts.joint_steps):
+                mnorm, moved = joint.step(t, X, err, opts.cert_eps, opts.cert_tol)
+                result.joint_steps += 1
+                err = residuals(p, t, X, opts.norm)
+                f = float(err.max())
+                if mnorm <= opts.cert_tol:
+                    certified = True
+                    break
+                if not moved:
+                    break
+            if certified:
+                result.sweeps = sweep
+                result.history.append(f)
+                if progress:
+                    progress(sweep, f)
+                break
+        result.sweeps = sweep
+        result.history.append(f)
+        if progress:
+            progress(sweep, f)
+        if f <= 0.0:
+            break
+    err = residuals(p, t, X, opts.norm)
+    _, _, _, mnorm = joint.min_norm(t, X, err, opts.cert_eps)
+    result.errors = err
+    result.stationarity = float(mnorm)
+    result.certified = bool(mnorm <= opts.cert_tol or float(err.max()) <= 1e-9)
+    result.t = t
+    result.X = X
+    result.time_s = time.perf_counter() - tic
+    return result
