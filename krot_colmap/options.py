@@ -30,5 +30,5 @@ class SolverOptions:
     joint_steps: int = 100
     cert_eps: float = 5e-4
     cert_tol: float = 1e-4
-    max_active: int = 64
+    max_active: int = 400
     threads: int = 0

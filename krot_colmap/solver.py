@@ -18,9 +18,15 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
+from .kernels.fdm import (
+    FDM_EPS_MIN,
+    FDM_EPS_START,
+    FDM_MAX_ITER,
+    FDM_TOL_CENTER,
+    LS_MAX_ITER,
+    LS_REL_TOL,
+)
 from .kernels.joint import active_gradients, joint_line_search, joint_min_norm
-from .kernels.fdm import LS_MAX_ITER, LS_REL_TOL
 from .kernels.residuals import NORM_CODES, depths, reprojection_errors
 from .kernels.subproblems import intersect_points, resect_translations
 from .options import SolverOptions

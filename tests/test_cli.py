@@ -1,0 +1,150 @@
+"""End to end through the command line: outputs, preservation, errors."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+from conftest import SAMPLES
+
+from krot_colmap.cli import main
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {
+        p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    src = tmp_path_factory.mktemp("in") / "sacre-coeur"
+    shutil.copytree(SAMPLES / "sacre-coeur", src)
+    before = _digest(src)
+    out = tmp_path_factory.mktemp("out") / "solved"
+    assert main(["solve", str(src), str(out), "-q"]) == 0
+    return src, out, before
+
+
+def test_input_is_untouched(solved):
+    src, _, before = solved
+    assert _digest(src) == before
+
+
+def test_written_model_keeps_ids_rotations_cameras_tracks(solved):
+    src, out, _ = solved
+    a = pycolmap.Reconstruction(str(src))
+    b = pycolmap.Reconstruction(str(out))
+    assert sorted(a.images) == sorted(b.images)
+    for image_id, img in a.images.items():
+        other = b.images[image_id]
+        assert other.name == img.name and other.camera_id == img.camera_id
+        assert np.array_equal(other.cam_from_world().rotation.quat, img.cam_from_world().rotation.quat)
+        assert other.num_points2D() == img.num_points2D()
+    for camera_id, cam in a.cameras.items():
+        assert np.array_equal(b.cameras[camera_id].params, cam.params)
+        assert b.cameras[camera_id].model == cam.model
+    assert set(b.point3D_ids()) <= set(a.point3D_ids())
+    for point3D_id in b.point3D_ids():
+        ta = sorted((e.image_id, e.point2D_idx) for e in a.points3D[point3D_id].track.elements)
+        tb = sorted((e.image_id, e.point2D_idx) for e in b.points3D[point3D_id].track.elements)
+        assert ta == tb
+        assert np.array_equal(a.points3D[point3D_id].color, b.points3D[point3D_id].color)
+
+
+def test_report_fields(solved):
+    _, out, _ = solved
+    report = json.loads((out / "report.json").read_text())
+    for stage in ("before", "init", "after"):
+        for key in ("max_px", "mean_px", "median_px", "rmse_px", "n_observations", "n_behind"):
+            assert key in report[stage]
+    for key in ("sweeps", "time_s", "init_time_s", "certified", "stationarity", "history"):
+        assert key in report["solver"]
+    assert report["solver"]["certified"] is True
+    assert report["after"]["max_px"] < report["before"]["max_px"]
+    assert report["after"]["n_behind"] == 0
+    assert report["counts"]["observations"] == 5767
+    assert report["options"]["solver"]["norm"] == "2"
+    assert "pycolmap" in report["versions"]
+
+
+def test_aligned_to_input_camera_centres(solved):
+    src, out, _ = solved
+    a = pycolmap.Reconstruction(str(src))
+    b = pycolmap.Reconstruction(str(out))
+    ca = np.array([a.images[i].projection_center() for i in sorted(a.images)])
+    cb = np.array([b.images[i].projection_center() for i in sorted(a.images)])
+    assert np.linalg.norm(ca - cb, axis=1).mean() < 0.2 * np.linalg.norm(ca - ca.mean(0), axis=1).mean()
+
+
+def test_text_output_and_input_init(tmp_path):
+    out = tmp_path / "o"
+    assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "--text", "--init", "input", "-q"]) == 0
+    assert (out / "points3D.txt").is_file() and not (out / "points3D.bin").exists()
+    rec = pycolmap.Reconstruction(str(out))
+    assert rec.num_reg_images() == 8
+    report = json.loads((out / "report.json").read_text())
+    assert report["options"]["init"] == "input"
+
+
+def test_refuses_non_empty_output_and_overwrites_on_request(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not empty" in err[0]
+    assert (out / "keep.txt").read_text() == "mine"
+    assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "-q", "--overwrite"]) == 0
+    assert not (out / "keep.txt").exists() and (out / "report.json").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize(
+    "make_args, needle",
+    [
+        (lambda tmp: ["solve", str(tmp / "missing"), str(tmp / "o")], "no such folder"),
+        (lambda tmp: ["solve", str(tmp), str(tmp / "o")], "inside the input"),
+        (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(SAMPLES / "crane-mast")], "is the input"),
+        (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(SAMPLES)], "contains the input"),
+        (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--norm", "3"], "invalid choice"),
+    ],
+)
+def test_bad_usage_is_one_line_exit_2(tmp_path, make_args, needle):
+    (tmp_path / "empty").mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-m", "krot_colmap", *make_args(tmp_path), "-q"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_empty_folder_and_partial_model(tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["solve", str(empty), str(tmp_path / "o1"), "-q"]) == 2
+    assert "empty folder" in capsys.readouterr().err
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    shutil.copy(SAMPLES / "crane-mast" / "cameras.txt", partial)
+    assert main(["solve", str(partial), str(tmp_path / "o2"), "-q"]) == 2
+    assert "missing" in capsys.readouterr().err
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
+
+
+def test_help_lists_options():
+    proc = subprocess.run(
+        [sys.executable, "-m", "krot_colmap", "solve", "--help"], capture_output=True, text=True, check=True
+    )
+    for flag in ("--norm", "--init", "--threads", "--text", "--overwrite", "--no-align"):
+        assert flag in proc.stdout

@@ -1,0 +1,97 @@
+"""The solver's minimax value against the independent convex reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import reference
+from conftest import SAMPLES, shared_model
+
+from krot_colmap.align import camera_centers, fit_scale_translation
+from krot_colmap.colmap_io import extract, read_model
+from krot_colmap.init import initial_solution
+from krot_colmap.options import SolverOptions
+from krot_colmap.solver import residuals, solve
+
+NORMS = ["2", "1", "inf"]
+REF_NORM = {"2": 2, "1": 1, "inf": "inf"}
+
+
+def _solve(path, norm):
+    ex = extract(read_model(path))
+    p = ex.problem
+    t0, X0 = initial_solution(p)
+    result = solve(p, t0, X0, SolverOptions(norm=norm))
+    return p, result
+
+
+def _args(p):
+    return (p.R, p.focal, p.uv, p.obs_image, p.obs_point)
+
+
+def _assert_within_0p1_percent(p, result, norm):
+    final = float(result.errors.max())
+    assert np.isfinite(final)
+    assert result.certified, f"not certified: stationarity {result.stationarity}"
+    # the reference proves no solution reaches 0.999 * final: final is within 0.1 % of the optimum
+    assert reference.certify_lower_bound(*_args(p), final * (1 - 1e-3), REF_NORM[norm])
+    return final
+
+
+@pytest.mark.parametrize("norm", NORMS)
+@pytest.mark.parametrize("model", ["sacre-coeur", "crane-mast"])
+def test_sample_models_reach_the_optimum(model, norm):
+    p, result = _solve(SAMPLES / model, norm)
+    final = _assert_within_0p1_percent(p, result, norm)
+    assert result.history[0] >= final
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(result.history, result.history[1:], strict=False))
+
+
+@pytest.mark.parametrize("norm", NORMS)
+def test_synthetic_model_reaches_the_optimum(tmp_path, make_synthetic, norm):
+    make_synthetic(tmp_path / "m", num_images=10, num_points=150, noise_px=1.0, seed=3)
+    p, result = _solve(tmp_path / "m", norm)
+    _assert_within_0p1_percent(p, result, norm)
+
+
+@pytest.mark.parametrize("norm", ["2", "inf"])
+def test_lund_street_reaches_the_optimum(norm):
+    p, result = _solve(shared_model("lund-street/model"), norm)
+    _assert_within_0p1_percent(p, result, norm)
+
+
+def test_sacre_coeur_matches_the_bisection_optimum():
+    p, result = _solve(SAMPLES / "sacre-coeur", "2")
+    lo, hi = reference.minimax_optimum(*_args(p), 2, rel_tol=1e-4, upper=float(result.errors.max()) * 1.01)
+    final = float(result.errors.max())
+    assert lo <= final <= hi * (1 + 1e-3)
+
+
+def test_noise_free_scene_is_solved_exactly(tmp_path, make_synthetic):
+    make_synthetic(tmp_path / "m", num_images=8, num_points=100, noise_px=0.0, seed=1)
+    ex = extract(read_model(tmp_path / "m"))
+    p = ex.problem
+    t0, X0 = initial_solution(p)
+    result = solve(p, t0, X0, SolverOptions())
+    assert result.errors.max() < 1e-6
+    C = camera_centers(p.R, result.t)
+    C_true = camera_centers(p.R, ex.t_model)
+    s, d = fit_scale_translation(C, C_true)
+    assert np.abs(s * C + d - C_true).max() < 1e-6 * np.abs(C_true).max()
+
+
+def test_vesta_noise_free_real_data_reaches_zero():
+    p, result = _solve(shared_model("vesta"), "2")
+    assert result.errors.max() < 1e-3
+    assert np.all(np.isfinite(result.t)) and np.all(np.isfinite(result.X))
+
+
+def test_input_init_reaches_the_same_optimum():
+    ex = extract(read_model(SAMPLES / "sacre-coeur"))
+    p = ex.problem
+    from_input = solve(p, ex.t_model, ex.X_model, SolverOptions())
+    t0, X0 = initial_solution(p)
+    from_linear = solve(p, t0, X0, SolverOptions())
+    a, b = from_input.errors.max(), from_linear.errors.max()
+    assert abs(a - b) <= 1e-3 * min(a, b)
+    assert residuals(p, from_input.t, from_input.X).max() == pytest.approx(a)
