@@ -20,6 +20,8 @@ class SolverOptions:
         certificate at ``cert_eps`` bounds the optimum from below by
         ``(1 - cert_eps)`` times the final max error.
     cert_tol : largest norm of the min-norm point that counts as zero.
+    zero_px : a max error at or below this many pixels counts as exact data
+        (the optimum is 0; nothing is left to certify).
     max_active : cap on the pieces in a joint step (the largest are kept).
     threads : numba threads, 0 for all cores.
     """
@@ -30,5 +32,6 @@ class SolverOptions:
     joint_steps: int = 100
     cert_eps: float = 5e-4
     cert_tol: float = 1e-4
+    zero_px: float = 1e-7
     max_active: int = 400
     threads: int = 0

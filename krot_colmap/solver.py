@@ -193,6 +193,12 @@ def solve(
         f_new = float(err.max())
         stalled = not (f_new < f * (1.0 - opts.stall_rel))
         f = f_new
+        if f <= opts.zero_px:
+            result.sweeps = sweep
+            result.history.append(f)
+            if progress:
+                progress(sweep, f)
+            break
         if stalled:
             certified = False
             for _ in range(opts.joint_steps):
@@ -215,13 +221,11 @@ def solve(
         result.history.append(f)
         if progress:
             progress(sweep, f)
-        if f <= 0.0:
-            break
     err = residuals(p, t, X, opts.norm)
     _, _, _, mnorm = joint.min_norm(t, X, err, opts.cert_eps)
     result.errors = err
     result.stationarity = float(mnorm)
-    result.certified = bool(mnorm <= opts.cert_tol or float(err.max()) <= 1e-9)
+    result.certified = bool(mnorm <= opts.cert_tol or float(err.max()) <= opts.zero_px)
     result.t = t
     result.X = X
     result.time_s = time.perf_counter() - tic

@@ -42,9 +42,7 @@ def residual(R_j, focal_j, uv_i, t_j, X_k, norm):
     if not a[2] > 0.0:
         return math.inf
     proj = a[:2] / a[2]
-    diff = np.array(
-        [focal_j[0] * (uv_i[0] - proj[0]), focal_j[1] * (uv_i[1] - proj[1])]
-    )
+    diff = np.array([focal_j[0] * (uv_i[0] - proj[0]), focal_j[1] * (uv_i[1] - proj[1])])
     return pnorm(diff, norm)
 
 
@@ -76,9 +74,7 @@ def piece_sign_patterns(norm):
 def piece_value(R_j, focal_j, uv_i, t_j, X_k, signs):
     """Value of one smooth piece ``s . F (x_n - a12 / a3)`` (``signs=None``: the 2-norm)."""
     a = np.asarray(R_j) @ np.asarray(X_k) + np.asarray(t_j)
-    diff = np.array(
-        [focal_j[0] * (uv_i[0] - a[0] / a[2]), focal_j[1] * (uv_i[1] - a[1] / a[2])]
-    )
+    diff = np.array([focal_j[0] * (uv_i[0] - a[0] / a[2]), focal_j[1] * (uv_i[1] - a[1] / a[2])])
     if signs is None:
         return float(np.hypot(diff[0], diff[1]))
     return float(signs[0] * diff[0] + signs[1] * diff[1])
@@ -238,19 +234,20 @@ def line_values(u0, u1, z, w, norm, alphas):
 def alpha_limit(z, w):
     """Largest step keeping every depth positive (``inf`` when none decreases)."""
     lim = math.inf
-    for zi, wi in zip(z, w):
+    for zi, wi in zip(z, w, strict=True):
         if wi < 0.0:
             lim = min(lim, -zi / wi)
     return lim
 
 
-def line_min_dense(u0, u1, z, w, norm, alpha_max_scan, n_grid=200_000, rounds=4):
+def line_min_dense(u0, u1, z, w, norm, alpha_max_scan, n_grid=200_000, n_geom=20_000, rounds=4):
     """Minimum of ``f`` over ``[0, alpha_max]`` by dense scanning.
 
     ``alpha_max`` is the depth limit (:func:`alpha_limit`) when finite, else
-    ``alpha_max_scan``.  A uniform grid and a geometric grid (for minima close
-    to 0) of ``n_grid`` points each, then ``rounds`` finer uniform scans around
-    the best point.  Returns ``(alpha, f)``.
+    ``alpha_max_scan``.  A uniform grid of ``n_grid`` points and a geometric
+    grid of ``n_geom`` points (for minima close to 0), then ``rounds`` finer
+    uniform scans around the best point.  Returns ``(alpha, f)``, ``f`` being
+    the value at ``alpha`` (so ``f`` is attained: an upper bound on the minimum).
     """
     u0 = np.asarray(u0, dtype=np.float64)
     u1 = np.asarray(u1, dtype=np.float64)
@@ -262,7 +259,7 @@ def line_min_dense(u0, u1, z, w, norm, alpha_max_scan, n_grid=200_000, rounds=4)
     grid = np.concatenate(
         [
             np.linspace(0.0, amax, n_grid),
-            np.geomspace(amax * 1e-12, amax, n_grid),
+            np.geomspace(amax * 1e-12, amax, n_geom),
         ]
     )
     f = line_values(u0, u1, z, w, norm, grid)

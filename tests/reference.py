@@ -201,7 +201,7 @@ _CLARABEL_DEFAULTS = dict(
 )
 
 
-def _feasible_socp(U1, U2, D, n_obs, n_var, gamma, clarabel_settings):
+def _feasible_socp(U1, U2, D, n_obs, n_var, gamma, clarabel_settings, time_limit):
     # Clarabel: A z + s = b, s in K.  Cones:
     #   nonnegative: s = D z - 1 >= 0       -> A = -D, b = -1
     #   SOC_i (dim 3): s = (gamma D_i z, U1_i z, U2_i z) -> A = -[.], b = 0
@@ -216,7 +216,8 @@ def _feasible_socp(U1, U2, D, n_obs, n_var, gamma, clarabel_settings):
     q = np.zeros(n_var)
 
     settings = clarabel.DefaultSettings()
-    for k, v in {**_CLARABEL_DEFAULTS, **(clarabel_settings or {})}.items():
+    opts = {**_CLARABEL_DEFAULTS, "time_limit": float(time_limit), **(clarabel_settings or {})}
+    for k, v in opts.items():
         setattr(settings, k, v)
     solver = clarabel.DefaultSolver(P, q, A, b, cones, settings)
     sol = solver.solve()
@@ -231,28 +232,53 @@ def _feasible_socp(U1, U2, D, n_obs, n_var, gamma, clarabel_settings):
     )
 
 
-def _feasible_lp(U1, U2, D, n_obs, n_var, gamma, p):
-    # linprog: A_ub z <= b_ub.
+def _feasible_lp(U1, U2, D, n_obs, n_var, gamma, p, margin_tol, time_limit):
+    # Margin LP over z' = (z, s):
+    #     maximise s  s.t.  l_c(u_i) + s <= gamma * a2_i   (4 rows per observation)
+    #                       a2_i >= 1,  s <= 1,
+    # where l_c ranges over the 4 linear pieces of the norm:
+    #     p = inf: +-u1, +-u2;   p = 1: s1 u1 + s2 u2, s1, s2 in {+1, -1}.
+    # The LP is always feasible (s -> -inf) and bounded (s <= 1), so HiGHS must
+    # return "optimal", and the sign of the optimum s* decides: s* > 0 gives a
+    # strictly feasible point, s* < 0 is certified by LP duality (the dual
+    # solution bounds s* from above).  The plain feasibility LP (zero objective)
+    # was tried first and made HiGHS stall for minutes in the simplex clean-up
+    # for gamma within ~1e-5 of the optimum.
     if p == math.inf:
         blocks = [U1 - gamma * D, -U1 - gamma * D, U2 - gamma * D, -U2 - gamma * D]
-    else:  # p == 1: s1 u1 + s2 u2 <= gamma a2 for all sign pairs
+    else:
         blocks = [s1 * U1 + s2 * U2 - gamma * D for s1 in (1, -1) for s2 in (1, -1)]
-    A_ub = sp.vstack(blocks + [-D], format="csc")
+    A_ub = sp.vstack(
+        [
+            sp.hstack([sp.vstack(blocks), sp.csc_matrix(np.ones((4 * n_obs, 1)))]),
+            sp.hstack([-D, sp.csc_matrix((n_obs, 1))]),
+        ],
+        format="csc",
+    )
     b_ub = np.concatenate([np.zeros(4 * n_obs), -np.ones(n_obs)])
+    c = np.zeros(n_var + 1)
+    c[-1] = -1.0
+    bounds = [(None, None)] * n_var + [(None, 1.0)]
     res = linprog(
-        np.zeros(n_var),
+        c,
         A_ub=A_ub,
         b_ub=b_ub,
-        bounds=(None, None),
+        bounds=bounds,
         method="highs-ipm",
-        options={"presolve": True},
+        options={"presolve": True, "time_limit": float(time_limit)},
     )
-    if res.status == 0:
-        return True, np.asarray(res.x), res.message
-    if res.status == 2:
-        return False, None, res.message
+    if res.status != 0:
+        raise ReferenceSolverError(
+            f"HiGHS returned status {res.status} ({res.message}) at gamma={gamma!r}"
+        )
+    margin = -float(res.fun)
+    if margin >= margin_tol:
+        return True, np.asarray(res.x[:-1]), f"{res.message}; margin {margin:.3g}"
+    if margin <= -margin_tol:
+        return False, None, f"{res.message}; margin {margin:.3g}"
     raise ReferenceSolverError(
-        f"HiGHS returned inconclusive status {res.status} ({res.message}) at gamma={gamma!r}"
+        f"HiGHS margin LP inconclusive at gamma={gamma!r}: optimal margin {margin!r} "
+        f"within +-{margin_tol} of 0 (gamma is within solver tolerance of the optimum)"
     )
 
 
@@ -268,6 +294,8 @@ def feasible(
     n_points=None,
     clarabel_settings=None,
     check_tol=1e-6,
+    margin_tol=1e-7,
+    time_limit=120.0,
 ):
     """Is there ``(t, X)`` with every residual ``<= gamma`` and every depth ``>= 1``?
 
@@ -284,22 +312,36 @@ def feasible(
     gamma : float
         Residual bound in pixels (>= 0).
     norm : {1, 2, inf}
-        p = 2 is solved as an SOCP with Clarabel, p = 1 and p = inf as LPs with
-        HiGHS (``scipy.optimize.linprog(method="highs-ipm")``).
+        p = 2: a pure feasibility SOCP (zero objective) solved with Clarabel,
+        one 3-dim second-order cone ``(gamma a2, F (x_n a2 - a[:2]))`` per
+        observation plus ``a2 >= 1``; feasible iff Clarabel says ``Solved``,
+        infeasible iff it says ``PrimalInfeasible``.
+        p = 1, inf: a "margin" LP solved with HiGHS
+        (``scipy.optimize.linprog(method="highs-ipm")``): maximise ``s`` subject
+        to ``l(u_i) + s <= gamma a2_i`` for the 4 linear pieces ``l`` of the
+        norm, ``a2_i >= 1`` and ``s <= 1``.  It is always feasible and bounded,
+        so HiGHS must report optimal; feasible iff ``s* >= margin_tol``,
+        infeasible (certified by the LP dual) iff ``s* <= -margin_tol``.
     n_points : int, optional
         Number of points (default ``obs_point.max() + 1``).
     clarabel_settings : dict, optional
         Overrides of the Clarabel settings (see ``_CLARABEL_DEFAULTS``).
     check_tol : float
         Relative slack allowed when re-checking a returned solution in pixel
-        space: the max residual must be ``<= gamma * (1 + check_tol) + check_tol``
+        space: the max residual must be
+        ``<= gamma * (1 + check_tol) + 1e-3 * check_tol``
         and the min depth ``>= 1 - check_tol``; otherwise an exception is raised.
+    margin_tol : float
+        Dead band around 0 of the optimal LP margin (p = 1, inf) inside which
+        the answer is reported as inconclusive.
+    time_limit : float
+        Seconds allowed to one solver call; running out raises.
 
     Returns
     -------
     ok : bool
-        True when feasible (solver reports solved), False when the solver
-        certifies primal infeasibility.
+        True when feasible (and the returned point re-checked in pixel space),
+        False when the solver certifies primal infeasibility.
     t : (n_images, 3) float64 or None
         Translations of the solution with ``t[0] = 0`` (None if infeasible).
     X : (n_points, 3) float64 or None
@@ -323,9 +365,9 @@ def feasible(
     U1, U2, D, n_var = _observation_rows(R, focal, uv_norm, obs_image, obs_point, n_points)
 
     if p == 2:
-        ok, z, msg = _feasible_socp(U1, U2, D, n_obs, n_var, gamma, clarabel_settings)
+        ok, z, msg = _feasible_socp(U1, U2, D, n_obs, n_var, gamma, clarabel_settings, time_limit)
     else:
-        ok, z, msg = _feasible_lp(U1, U2, D, n_obs, n_var, gamma, p)
+        ok, z, msg = _feasible_lp(U1, U2, D, n_obs, n_var, gamma, p, margin_tol, time_limit)
     if not ok:
         return False, None, None
 
@@ -333,7 +375,7 @@ def feasible(
     # Independent re-check of the certificate of feasibility in pixel space.
     a2 = D @ z
     e = residuals(R, focal, uv_norm, obs_image, obs_point, t, X, p)
-    if a2.min() < 1 - check_tol or e.max() > gamma * (1 + check_tol) + check_tol:
+    if a2.min() < 1 - check_tol or e.max() > gamma * (1 + check_tol) + 1e-3 * check_tol:
         raise ReferenceSolverError(
             f"solver reported feasible ({msg}) at gamma={gamma!r} but the solution has "
             f"max residual {e.max()!r} and min depth {a2.min()!r}"
@@ -364,6 +406,7 @@ def minimax_optimum(
     norm=2,
     rel_tol=1e-4,
     upper=None,
+    abs_tol=1e-6,
     **kwargs,
 ):
     """Bracket the minimax optimum ``min_{t,X} max_i e_i`` by bisection.
@@ -375,6 +418,9 @@ def minimax_optimum(
     norm : {1, 2, inf}
     rel_tol : float
         Stop when ``hi - lo <= rel_tol * hi``.
+    abs_tol : float
+        ... or when ``hi - lo <= abs_tol`` (pixels), for an optimum at or near
+        0 (noise-free data), where the solvers' absolute tolerances dominate.
     upper : float, optional
         A known feasible upper bound (e.g. the model's max residual).  If not
         given, one is found by doubling from 1 px.  If ``upper`` turns out
@@ -385,25 +431,58 @@ def minimax_optimum(
     Returns
     -------
     lo, hi : float
-        ``lo`` is infeasible (certified) or 0, ``hi`` is feasible, and
-        ``lo <= optimum <= hi``.  When the optimum is essentially 0, the loop
-        stops once ``hi <= rel_tol * 1e-3`` px as well.
+        ``lo`` is certified infeasible (or 0), ``hi`` is attained by a
+        re-checked feasible solution, so ``lo <= optimum <= hi``.
+
+    Notes
+    -----
+    The test point is the geometric mean of ``(lo, hi)`` (the arithmetic one
+    while ``lo == 0``).  After a feasible test, ``hi`` becomes the actual max
+    residual of the returned solution (which is ``<= gamma``).  If a test is
+    inconclusive (the solver raises :class:`ReferenceSolverError`, which only
+    happens within solver tolerance of the optimum) two nearby test points,
+    ``mid +- (hi - lo) / 8``, are tried before giving up; no answer is ever
+    guessed.
     """
     args = (R, focal, uv_norm, obs_image, obs_point)
+    p = _norm_key(norm)
+
+    def test(gamma):
+        ok, t, X = feasible(*args, gamma, norm, **kwargs)
+        if not ok:
+            return False, None
+        return True, float(residuals(*args, t, X, p).max())
+
     lo = 0.0
     hi = 1.0 if upper is None else float(upper)
-    while not feasible(*args, hi, norm, **kwargs)[0]:
+    while True:
+        ok, e = test(hi)
+        if ok:
+            hi = min(hi, e)
+            break
         lo = hi
         hi *= 2.0
         if hi > 1e12:
             raise ReferenceSolverError("no feasible upper bound found below 1e12 px")
-    floor = 1e-3 * rel_tol  # absolute resolution for a (near) zero optimum
-    while hi - lo > rel_tol * hi and hi > floor:
+    while hi - lo > max(rel_tol * hi, abs_tol):
         mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
-        if feasible(*args, mid, norm, **kwargs)[0]:
-            hi = mid
+        step = (hi - lo) / 8.0
+        errors = []
+        for gamma in (mid, mid + step, mid - step):
+            try:
+                ok, e = test(gamma)
+            except ReferenceSolverError as exc:
+                errors.append(exc)
+                continue
+            if ok:
+                hi = min(gamma, e)
+            else:
+                lo = gamma
+            break
         else:
-            lo = mid
+            raise ReferenceSolverError(
+                f"bisection stuck in [{lo!r}, {hi!r}]: " + "; ".join(map(str, errors))
+            )
     return lo, hi
 
 
@@ -418,7 +497,12 @@ def problem_from_reconstruction(rec):
     Only registered images are used, and only 3D points with at least two
     observations in registered images.  ``uv_norm`` is the camera's
     ``cam_from_img`` of the observed keypoints (i.e. undistorted normalised
-    coordinates).
+    coordinates), so residuals are measured in the undistorted image scaled by
+    the focal lengths (not in the distorted pixel grid).
+
+    Parameters
+    ----------
+    rec : pycolmap.Reconstruction
 
     Returns
     -------
@@ -445,20 +529,21 @@ def problem_from_reconstruction(rec):
         R[j] = np.asarray(pose.rotation.matrix())
         t_model[j] = np.asarray(pose.translation)
         focal[j] = (camera.focal_length_x, camera.focal_length_y)
+        # Only the keypoints that observe a 3D point (no loop over all keypoints).
         idxs = np.asarray(image.get_observation_point2D_idxs(), dtype=np.int64)
-        pts = image.get_observation_points2D()
-        if len(idxs) == 0:
+        if idxs.size == 0:
             continue
+        pts = image.get_observation_points2D()
         xy = np.array([p.xy for p in pts], dtype=np.float64).reshape(-1, 2)
         pids = np.array([p.point3D_id for p in pts], dtype=np.int64)
         uv = np.asarray(camera.cam_from_img(xy), dtype=np.float64).reshape(-1, 2)
         per_image.append((j, pids, idxs, uv))
 
     if per_image:
-        obs_image = np.concatenate([np.full(p[1].size, p[0], dtype=np.int64) for p in per_image])
-        pid_all = np.concatenate([p[1] for p in per_image])
-        p2d_all = np.concatenate([p[2] for p in per_image])
-        uv_all = np.concatenate([p[3] for p in per_image])
+        obs_image = np.concatenate([np.full(q[1].size, q[0], dtype=np.int64) for q in per_image])
+        pid_all = np.concatenate([q[1] for q in per_image])
+        p2d_all = np.concatenate([q[2] for q in per_image])
+        uv_all = np.concatenate([q[3] for q in per_image])
     else:
         obs_image = np.zeros(0, np.int64)
         pid_all = np.zeros(0, np.int64)

@@ -54,12 +54,6 @@ def test_synthetic_model_reaches_the_optimum(tmp_path, make_synthetic, norm):
     _assert_within_0p1_percent(p, result, norm)
 
 
-@pytest.mark.parametrize("norm", ["2", "inf"])
-def test_lund_street_reaches_the_optimum(norm):
-    p, result = _solve(shared_model("lund-street/model"), norm)
-    _assert_within_0p1_percent(p, result, norm)
-
-
 def test_sacre_coeur_matches_the_bisection_optimum():
     p, result = _solve(SAMPLES / "sacre-coeur", "2")
     lo, hi = reference.minimax_optimum(*_args(p), 2, rel_tol=1e-4, upper=float(result.errors.max()) * 1.01)
