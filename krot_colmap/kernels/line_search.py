@@ -73,8 +73,7 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     ----------
     u0, u1, z, w, n, norm : as in :func:`max_along`.
     alpha_hint : float, a first trial step (<= 0: a first-order guess).
-    rel_tol : float, stop when the tangent model certifies the value to this
-        relative accuracy, or the bracket is this narrow relative to its end.
+    rel_tol : float, stop when the bracket is this narrow relative to its end.
     max_iter : int, cap on evaluations after bracketing.
 
     Returns
@@ -122,21 +121,17 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
         if width <= rel_tol * hi:
             break
         use_bisect = width > 0.5 * width_prev2
-        model = -np.inf
         if math.isfinite(fhi) and not use_bisect:
+            # the tangents are only a model (pieces need not be convex): no early exit on it
             ac = (fhi - flo + slo * lo - shi * hi) / (slo - shi)
-            model = flo + slo * (ac - lo)
             if not (lo < ac < hi):
                 ac = 0.5 * (lo + hi)
-                model = -np.inf
         else:
             ac = 0.5 * (lo + hi)
         fc, sc = max_along(u0, u1, z, w, n, norm, ac)
         evals += 1
         if fc < best_f:
             best_a, best_f = ac, fc
-        if model > -np.inf and abs(fc - model) <= rel_tol * fc:
-            break
         width_prev2 = width_prev1
         if sc < 0.0:
             lo, flo, slo = ac, fc, sc

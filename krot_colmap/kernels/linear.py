@@ -99,7 +99,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
             for a in range(3):
                 sk[a] += R[j, 2, a]
         tr = Hkk[0, 0] + Hkk[1, 1] + Hkk[2, 2]
-        reg = 1e-10 * tr + 1e-300
+        reg = 1e-14 * tr + 1e-300
         for a in range(3):
             Hkk[a, a] += reg
         Hinv = _inv3(Hkk)
