@@ -23,6 +23,13 @@ class SolverOptions:
     zero_px : a max error at or below this many pixels counts as exact data
         (the optimum is 0; nothing is left to certify).
     max_active : cap on the pieces in a joint step (the largest are kept).
+    inexact : the sub-problems of a sweep are solved to an active-set
+        tolerance of ``inexact`` times the previous sweep's relative decrease
+        of the max error (between 1e-7 and 1e-2): loose while the sweeps make
+        large progress, exact at the end; 0 for exact solves throughout.
+    extrapolate : after every sweep, an exact line search along the sweep's
+        change of all variables (accelerates the creep of block coordinate
+        descent).
     threads : numba threads, 0 for all cores.
     """
 
@@ -34,4 +41,6 @@ class SolverOptions:
     cert_tol: float = 1e-4
     zero_px: float = 1e-7
     max_active: int = 400
+    inexact: float = 0.1
+    extrapolate: bool = True
     threads: int = 0

@@ -91,6 +91,22 @@ def _normalise_scale(problem: Problem, t: np.ndarray, X: np.ndarray) -> None:
         X /= mean
 
 
+def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
+    """Exact line search along the last sweep's change, in place.
+
+    Block coordinate descent creeps along a valley, each sweep a small step in
+    much the same direction; a step along that direction (over every
+    observation, so the max can only fall) takes the valley at once.
+    """
+    alpha, f_new = joint_line_search(
+        p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X,
+        np.ascontiguousarray(dt), np.ascontiguousarray(dX), obs, norm, LS_REL_TOL, LS_MAX_ITER,
+    )  # fmt: skip
+    if alpha > 0.0 and np.isfinite(f_new):
+        t += alpha * dt
+        X += alpha * dX
+
+
 class _Joint:
     """Joint steps and the certificate over the whole problem."""
 
@@ -168,7 +184,7 @@ def solve(
     t = np.ascontiguousarray(t0, dtype=np.float64).copy()
     X = np.ascontiguousarray(X0, dtype=np.float64).copy()
     _normalise_scale(p, t, X)
-    fixed = 0
+    fixed = 0  # gauge image of the joint steps; the sweeps resect every image
     joint = _Joint(p, norm, fixed, opts.max_active)
     f_pts = np.empty(p.n_points)
     it_pts = np.empty(p.n_points, dtype=np.int64)
@@ -177,21 +193,30 @@ def solve(
     err = residuals(p, t, X, opts.norm)
     f = float(err.max())
     result = SolveResult(t=t, X=X, errors=err, history=[f])
-    fdm_args = (FDM_EPS_START, FDM_EPS_MIN, FDM_TOL_CENTER, FDM_MAX_ITER)
+    decrease = 1.0  # relative decrease of the max error in the last sweep
+    all_obs = np.arange(p.n_obs, dtype=np.int64)
     for sweep in range(1, opts.max_sweeps + 1):
+        # inexact sub-problems while the sweeps still make large progress
+        eps_min = min(max(FDM_EPS_MIN, opts.inexact * decrease), FDM_EPS_START)
+        fdm_args = (FDM_EPS_START, eps_min, FDM_TOL_CENTER, FDM_MAX_ITER)
+        t_prev = t.copy()
+        X_prev = X.copy()
         intersect_points(
             p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, norm,
             *fdm_args, f_pts, it_pts,
         )  # fmt: skip
         resect_translations(
-            p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, fixed, norm,
+            p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, -1, norm,
             *fdm_args, f_cam, it_cam,
         )  # fmt: skip
         result.fdm_steps += int(it_pts.sum() + it_cam.sum())
+        if opts.extrapolate:
+            _extrapolate(p, t, X, t - t_prev, X - X_prev, norm, all_obs)
         _normalise_scale(p, t, X)
         err = residuals(p, t, X, opts.norm)
         f_new = float(err.max())
         stalled = not (f_new < f * (1.0 - opts.stall_rel))
+        decrease = max(0.0, (f - f_new) / f) if f > 0.0 else 0.0
         f = f_new
         if f <= opts.zero_px:
             result.sweeps = sweep

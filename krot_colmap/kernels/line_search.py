@@ -1,13 +1,19 @@
 """Exact step length along a descent direction for the max of the pieces.
 
 Along ``x + alpha d`` every residual reads ``||u0 + alpha u1||_p / (z + alpha w)``
-(the seed paper's eq. 28).  Their maximum ``f(alpha)`` is pseudo-convex, hence
-unimodal on the interval where every depth ``z + alpha w`` stays positive.  We
-bracket the minimum by the sign of the slope of the maximal piece (one
-evaluation per trial, not three as in the paper's Algorithm 4) and shrink the
-bracket at the intersection of the two tangents at its ends, with a bisection
-safeguard.  For linear-fractional pieces (``p = 1``, ``p = inf``) the tangent
-intersection lands on the crossing of the two maximal pieces in a few steps.
+(the seed paper's eq. 28).  Each piece is quasi-convex in ``alpha``, so their
+maximum ``f(alpha)`` is unimodal on the interval where every depth
+``z + alpha w`` stays positive.  We bracket the minimum by the sign of the
+slope of the maximal piece (one evaluation per trial, not three as in the
+paper's Algorithm 4), then use the piecewise structure: the minimum of ``f``
+in the bracket ``[lo, hi]`` is either the crossing of the maximal piece at
+``lo`` (decreasing) with the maximal piece at ``hi`` (increasing), or the
+minimum of one of them.  That candidate is found from the two pieces alone
+(safeguarded Newton on their difference, or secant on a slope), and the
+minimum of the pair bounds ``f`` from below on the bracket; one full
+evaluation there either meets the bound (done: the exact minimum) or names a
+new maximal piece that replaces one end.  Typically two or three full
+evaluations after bracketing, against about thirty for bisection to 1e-10.
 """
 
 from __future__ import annotations
@@ -66,6 +72,96 @@ def max_along(u0, u1, z, w, n, norm, alpha):
 
 
 @jit
+def _max_piece(u0, u1, z, w, n, norm, alpha):
+    """Like :func:`max_along`, plus the maximal piece ``(i, q)``."""
+    fmax = -np.inf
+    smax = 0.0
+    imax = -1
+    qmax = 0
+    P = num_pieces(norm)
+    for i in range(n):
+        den = z[i] + alpha * w[i]
+        if den <= 0.0:
+            return np.inf, np.inf, -1, 0
+        for q in range(P):
+            val, slope = _piece(u0, u1, z, w, norm, i, q, alpha)
+            if val > fmax or (val == fmax and slope > smax):
+                fmax = val
+                smax = slope
+                imax = i
+                qmax = q
+    return fmax, smax, imax, qmax
+
+
+@jit
+def _piece(u0, u1, z, w, norm, i, q, alpha):
+    """Value and slope of piece ``(i, q)`` at ``alpha`` (its depth must be positive)."""
+    den = z[i] + alpha * w[i]
+    v1 = u0[i, 0] + alpha * u1[i, 0]
+    v2 = u0[i, 1] + alpha * u1[i, 1]
+    if norm == 2:
+        nv = math.sqrt(v1 * v1 + v2 * v2)
+        val = nv / den
+        if nv > 0.0:
+            dnum = (v1 * u1[i, 0] + v2 * u1[i, 1]) / nv
+        else:
+            dnum = math.sqrt(u1[i, 0] ** 2 + u1[i, 1] ** 2)
+    else:
+        s1, s2 = piece_signs(norm, q)
+        val = (s1 * v1 + s2 * v2) / den
+        dnum = s1 * u1[i, 0] + s2 * u1[i, 1]
+    return val, (dnum - val * w[i]) / den
+
+
+@jit
+def _crossing(u0, u1, z, w, norm, ia, qa, ib, qb, lo, hi, rel_tol):
+    """Root of ``piece_a - piece_b`` in ``[lo, hi]`` (a above b at lo, below at hi).
+
+    Safeguarded Newton on the difference; only the two pieces are evaluated.
+    """
+    a, b = lo, hi
+    x = 0.5 * (lo + hi)
+    for _ in range(100):
+        va, sa = _piece(u0, u1, z, w, norm, ia, qa, x)
+        vb, sb = _piece(u0, u1, z, w, norm, ib, qb, x)
+        h = va - vb
+        if h > 0.0:
+            a = x
+        else:
+            b = x
+        dh = sa - sb
+        xn = x - h / dh if dh < 0.0 else 0.5 * (a + b)
+        if not (a < xn < b):
+            xn = 0.5 * (a + b)
+        if abs(xn - x) <= rel_tol * abs(xn) or b - a <= rel_tol * b:
+            return xn
+        x = xn
+    return x
+
+
+@jit
+def _stationary(u0, u1, z, w, norm, i, q, lo, hi, rel_tol):
+    """Minimiser of piece ``(i, q)`` in ``[lo, hi]`` (slope < 0 at lo, > 0 at hi): bisection
+    with secant steps on its slope."""
+    a, b = lo, hi
+    _, sa = _piece(u0, u1, z, w, norm, i, q, a)
+    _, sb = _piece(u0, u1, z, w, norm, i, q, b)
+    x = 0.5 * (a + b)
+    for _ in range(200):
+        if b - a <= rel_tol * b:
+            break
+        x = a - sa * (b - a) / (sb - sa) if sb > sa else 0.5 * (a + b)
+        if not (a < x < b) or (x - a) < 0.01 * (b - a) or (b - x) < 0.01 * (b - a):
+            x = 0.5 * (a + b)
+        _, sx = _piece(u0, u1, z, w, norm, i, q, x)
+        if sx < 0.0:
+            a, sa = x, sx
+        else:
+            b, sb = x, sx
+    return x
+
+
+@jit
 def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     """Minimise ``f(alpha)`` over ``alpha >= 0`` (see :func:`max_along`).
 
@@ -91,13 +187,13 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     hi = alpha_hint if alpha_hint > 0.0 else f0 / (-s0)
     if hi >= alpha_max:
         hi = 0.5 * alpha_max
-    lo, flo, slo = 0.0, f0, s0
+    lo, flo = 0.0, f0
     fhi, shi = max_along(u0, u1, z, w, n, norm, hi)
     evals += 1
     for _ in range(200):
         if shi >= 0.0:
             break
-        lo, flo, slo = hi, fhi, shi
+        lo, flo = hi, fhi
         if alpha_max == np.inf:
             hi = 2.0 * hi
         else:
@@ -114,28 +210,41 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     best_a, best_f = lo, flo
     if fhi < best_f:
         best_a, best_f = hi, fhi
-    width_prev2 = np.inf
-    width_prev1 = hi - lo
+    # the min of a max of smooth unimodal pieces: the crossing of the maximal
+    # decreasing piece at lo with the maximal increasing piece at hi, or the
+    # minimum of one of them; each candidate costs one full evaluation
+    _, _, ia, qa = _max_piece(u0, u1, z, w, n, norm, lo)
+    _, _, ib, qb = _max_piece(u0, u1, z, w, n, norm, hi)
     for _ in range(max_iter):
-        width = hi - lo
-        if width <= rel_tol * hi:
+        if hi - lo <= rel_tol * hi or ia < 0 or ib < 0:
             break
-        use_bisect = width > 0.5 * width_prev2
-        if math.isfinite(fhi) and not use_bisect:
-            # the tangents are only a model (pieces need not be convex): no early exit on it
-            ac = (fhi - flo + slo * lo - shi * hi) / (slo - shi)
-            if not (lo < ac < hi):
-                ac = 0.5 * (lo + hi)
+        # mv: the minimum over [lo, hi] of max(piece a, piece b), a lower bound of f there
+        if ia == ib and qa == qb:
+            ac = _stationary(u0, u1, z, w, norm, ia, qa, lo, hi, rel_tol)
+            mv = _piece(u0, u1, z, w, norm, ia, qa, ac)[0]
         else:
+            ac = _crossing(u0, u1, z, w, norm, ia, qa, ib, qb, lo, hi, rel_tol)
+            va, sa = _piece(u0, u1, z, w, norm, ia, qa, ac)
+            vb, sb = _piece(u0, u1, z, w, norm, ib, qb, ac)
+            mv = max(va, vb)
+            if sa > 0.0 and sb > 0.0:
+                # the decreasing piece turned before the crossing: its own minimum
+                ac = _stationary(u0, u1, z, w, norm, ia, qa, lo, ac, rel_tol)
+                mv = _piece(u0, u1, z, w, norm, ia, qa, ac)[0]
+            elif sa < 0.0 and sb < 0.0:
+                ac = _stationary(u0, u1, z, w, norm, ib, qb, ac, hi, rel_tol)
+                mv = _piece(u0, u1, z, w, norm, ib, qb, ac)[0]
+        if not (lo < ac < hi):
             ac = 0.5 * (lo + hi)
-        fc, sc = max_along(u0, u1, z, w, n, norm, ac)
+            mv = -np.inf
+        fc, sc, ic, qc = _max_piece(u0, u1, z, w, n, norm, ac)
         evals += 1
         if fc < best_f:
             best_a, best_f = ac, fc
-        width_prev2 = width_prev1
+        if fc <= mv * (1.0 + 1e-13):
+            break  # f reaches its lower bound: the minimum
         if sc < 0.0:
-            lo, flo, slo = ac, fc, sc
+            lo, ia, qa = ac, ic, qc
         else:
-            hi, fhi, shi = ac, fc, sc
-        width_prev1 = hi - lo
+            hi, ib, qb = ac, ic, qc
     return best_a, best_f, evals

@@ -11,19 +11,36 @@ the translations.
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 
-from ._jit import jit
+from ._jit import jit, pjit
 
 
 @jit
-def _obs_rows(R, focal, uv, i, j, wt):
-    """Rows ``B`` (2x3) of one observation in ``a``: ``B a = w F (x_n a3 - a12)``."""
-    B = np.zeros((2, 3))
-    B[0, 0] = -wt * focal[j, 0]
-    B[0, 2] = wt * focal[j, 0] * uv[i, 0]
-    B[1, 1] = -wt * focal[j, 1]
-    B[1, 2] = wt * focal[j, 1] * uv[i, 1]
-    return B
+def _obs_normal(focal, uv, i, j, wt, out):
+    """``B^T B`` (3x3) of one observation, written into ``out``, without BLAS."""
+    w2 = wt * wt
+    fx2 = w2 * focal[j, 0] * focal[j, 0]
+    fy2 = w2 * focal[j, 1] * focal[j, 1]
+    x = uv[i, 0]
+    y = uv[i, 1]
+    out[0, 0] = fx2
+    out[0, 1] = 0.0
+    out[0, 2] = -fx2 * x
+    out[1, 0] = 0.0
+    out[1, 1] = fy2
+    out[1, 2] = -fy2 * y
+    out[2, 0] = -fx2 * x
+    out[2, 1] = -fy2 * y
+    out[2, 2] = fx2 * x * x + fy2 * y * y
+
+
+@jit
+def _mul3(A, B, out):
+    """``out = A B`` for 3x3 arrays, without BLAS."""
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = A[a, 0] * B[0, b] + A[a, 1] * B[1, b] + A[a, 2] * B[2, b]
 
 
 @jit
@@ -76,8 +93,8 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         c = cam_index[j]
         if c < 0:
             continue
-        B = _obs_rows(R, focal, uv, i, j, weight[i])
-        BtB = B.T @ B
+        BtB = np.empty((3, 3))
+        _obs_normal(focal, uv, i, j, weight[i], BtB)
         for a in range(3):
             for b in range(3):
                 S[3 * c + a, 3 * c + b] += BtB[a, b]
@@ -89,14 +106,15 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         Hkk = np.zeros((3, 3))
         sk = np.zeros(3)
         Htk = np.zeros((n, 3, 3))  # block (t_j, X_k) of each observation
+        BtB = np.empty((3, 3))
         for r in range(n):
             i = pt_obs[lo + r]
             j = obs_image[i]
-            B = _obs_rows(R, focal, uv, i, j, weight[i])
-            BtB = B.T @ B
-            Hkk += R[j].T @ BtB @ R[j]
-            Htk[r] = BtB @ R[j]
+            _obs_normal(focal, uv, i, j, weight[i], BtB)
+            _mul3(BtB, R[j], Htk[r])
             for a in range(3):
+                for b in range(3):
+                    Hkk[a, b] += R[j, 0, a] * Htk[r, 0, b] + R[j, 1, a] * Htk[r, 1, b] + R[j, 2, a] * Htk[r, 2, b]
                 sk[a] += R[j, 2, a]
         tr = Hkk[0, 0] + Hkk[1, 1] + Hkk[2, 2]
         reg = 1e-14 * tr + 1e-300
@@ -106,28 +124,38 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         Hkk_inv[k] = Hinv
         sk_all[k] = sk
         Hs = Hinv @ sk
+        # left[r] = Htk[r] Hinv, once per observation; then the n^2 blocks
+        # left[r1] Htk[r2]^T with explicit loops (3x3 products through BLAS
+        # cost more in call overhead than in arithmetic)
+        left = np.empty((n, 3, 3))
+        for r1 in range(n):
+            for a in range(3):
+                for b in range(3):
+                    left[r1, a, b] = (Htk[r1, a, 0] * Hinv[0, b] + Htk[r1, a, 1] * Hinv[1, b]
+                                      + Htk[r1, a, 2] * Hinv[2, b])  # fmt: skip
         for r1 in range(n):
             j1 = obs_image[pt_obs[lo + r1]]
             c1 = cam_index[j1]
             if c1 < 0:
                 continue
-            left = Htk[r1] @ Hinv
-            v = Htk[r1] @ Hs
             for a in range(3):
-                rhs[3 * c1 + a] -= v[a]
+                rhs[3 * c1 + a] -= (Htk[r1, a, 0] * Hs[0] + Htk[r1, a, 1] * Hs[1]
+                                    + Htk[r1, a, 2] * Hs[2])  # fmt: skip
             for r2 in range(n):
                 j2 = obs_image[pt_obs[lo + r2]]
                 c2 = cam_index[j2]
                 if c2 < 0:
                     continue
-                blk = left @ Htk[r2].T
                 for a in range(3):
                     for b in range(3):
-                        S[3 * c1 + a, 3 * c2 + b] -= blk[a, b]
+                        S[3 * c1 + a, 3 * c2 + b] -= (
+                            left[r1, a, 0] * Htk[r2, b, 0] + left[r1, a, 1] * Htk[r2, b, 1]
+                            + left[r1, a, 2] * Htk[r2, b, 2]
+                        )  # fmt: skip
     return S, rhs, Hkk_inv, sk_all
 
 
-@jit
+@pjit
 def back_substitute(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv, sk, X):
     """Points from the translations: ``X_k = H_kk^-1 (s_k - H_kt t)``.
 
@@ -137,11 +165,16 @@ def back_substitute(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv,
         :func:`schur_system`.  X : (n_points, 3), written.
     """
     n_points = pt_ptr.shape[0] - 1
-    for k in range(n_points):
+    for k in prange(n_points):
         v = sk[k].copy()
+        BtB = np.empty((3, 3))
+        M = np.empty((3, 3))
         for r in range(pt_ptr[k], pt_ptr[k + 1]):
             i = pt_obs[r]
             j = obs_image[i]
-            B = _obs_rows(R, focal, uv, i, j, weight[i])
-            v -= (B.T @ B @ R[j]).T @ t[j]
-        X[k] = Hkk_inv[k] @ v
+            _obs_normal(focal, uv, i, j, weight[i], BtB)
+            _mul3(BtB, R[j], M)
+            for b in range(3):
+                v[b] -= M[0, b] * t[j, 0] + M[1, b] * t[j, 1] + M[2, b] * t[j, 2]
+        for a in range(3):
+            X[k, a] = Hkk_inv[k, a, 0] * v[0] + Hkk_inv[k, a, 1] * v[1] + Hkk_inv[k, a, 2] * v[2]
