@@ -45,6 +45,19 @@ def build_parser() -> argparse.ArgumentParser:
             "and 3D points, re-solve both at the certified minimax optimum, and write a "
             "COLMAP model plus report.json to OUTPUT_DIR. The input is never modified."
         ),
+        epilog=(
+            "Bad input (a missing, partial, truncated or corrupt model, NaN/inf keypoints or "
+            "rotations, non-unit quaternions, unsupported camera models, cameras that cannot "
+            "undistort their keypoints) is refused: exit 2, one line on stderr. Degenerate "
+            "scenes: images that see fewer than 2 determined points and points whose rays are "
+            "within 1 px of parallel are left out of the solve and of the output; a graph in "
+            "several connected components is solved per component (see --keep-components); "
+            "both are counted in report.json. Input observations behind their camera are "
+            "reported (before.n_behind) and re-solved with positive depths. Duplicate "
+            "observations of a point in one image are kept, one residual each. The output is "
+            "written to a temporary folder beside OUTPUT_DIR, read back and renamed into "
+            "place: on any error or Ctrl-C (exit 130) nothing is left behind."
+        ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     s.add_argument("input_model", metavar="INPUT_MODEL", help="COLMAP sparse model folder (.bin or .txt)")
@@ -59,9 +72,114 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--text", action="store_true", help="write a text model instead of binary")
     s.add_argument("--overwrite", action="store_true", help="replace a non-empty OUTPUT_DIR")
     s.add_argument("--no-align", action="store_true", help="do not align the result to the input's camera centres")
+    s.add_argument(
+        "--keep-components", choices=["largest", "all"], default="largest",
+        help="when the image-point graph falls apart (no common scale): write the component with the "
+        "most observations, or every one, each solved and aligned to the input separately",
+    )  # fmt: skip
+    s.add_argument("--images", metavar="DIR", help="photos folder: overlays of the worst images beside the report")
+    s.add_argument("--num-overlays", type=int, default=4, metavar="N", help="how many of the worst images get an overlay")
+    s.add_argument(
+        "--bundle-adjust", action="store_true",
+        help="bundle-adjust the solved model with pycolmap (written to OUTPUT_DIR/ba/), and the input for comparison",
+    )  # fmt: skip
+    _add_bundle_arguments(s)
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
     s.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    r = sub.add_parser(
+        "report",
+        help="error statistics of a COLMAP model, optionally compared with a reference model",
+        description=(
+            "Error statistics of MODEL under the solver's residual (overall, per image, per track "
+            "length, points behind cameras); with --reference, the open3d comparison with a second "
+            "model of the same scene (same point3D_id and image_id). Prints a summary; with --out, "
+            "also writes report.json, report.html, compare.ply and overlays there."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    r.add_argument("model", metavar="MODEL", help="COLMAP sparse model folder (.bin or .txt)")
+    r.add_argument("--reference", metavar="REF_MODEL", help="a second model of the same scene to compare with")
+    r.add_argument("--images", metavar="DIR", help="photos folder: overlays of the worst images (needs --out)")
+    r.add_argument("--out", metavar="DIR", help="folder to write the report files into")
+    r.add_argument("--num-overlays", type=int, default=4, metavar="N", help="how many of the worst images get an overlay")
+    r.add_argument("--norm", choices=["2", "1", "inf"], default="2", help="p of the pixel error norm")
+    r.add_argument("--overwrite", action="store_true", help="replace a non-empty --out folder")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    r.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return parser
+
+
+def _add_bundle_arguments(s: argparse.ArgumentParser) -> None:
+    g = s.add_argument_group("bundle adjustment (with --bundle-adjust; pycolmap's BundleAdjustmentOptions)")
+    g.add_argument("--ba-fixed-intrinsics", action="store_true", help="do not refine focal lengths and distortion")
+    g.add_argument("--ba-refine-principal-point", action="store_true", help="refine the principal points too")
+    g.add_argument("--ba-fixed-rotations", action="store_true", help="keep every cam_from_world rotation fixed")
+    g.add_argument("--ba-max-iterations", type=int, default=100, metavar="N", help="Ceres iterations")
+    g.add_argument("--ba-loss", choices=("trivial", "soft_l1", "cauchy", "huber"), default="trivial",
+                   help="Ceres loss function")  # fmt: skip
+    g.add_argument("--ba-loss-scale", type=float, default=1.0, metavar="PX", help="the robust loss's scale in pixels")
+    g.add_argument(
+        "--ba-option", action="append", default=[], metavar="NAME=VALUE",
+        help="any other BundleAdjustmentOptions setting by dotted name, e.g. "
+        "ceres.solver_options.function_tolerance=1e-8 (repeatable)",
+    )  # fmt: skip
+
+
+def _bundle_options(args: argparse.Namespace):
+    from .bundle import BundleOptions, pycolmap_options
+
+    extra = []
+    for item in args.ba_option:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"--ba-option {item!r}: expected NAME=VALUE")
+        extra.append((name.strip(), value))
+    opts = BundleOptions(
+        refine_focal_length=not args.ba_fixed_intrinsics,
+        refine_extra_params=not args.ba_fixed_intrinsics,
+        refine_principal_point=args.ba_refine_principal_point,
+        refine_rotations=not args.ba_fixed_rotations,
+        max_iterations=args.ba_max_iterations,
+        loss=args.ba_loss,
+        loss_scale=args.ba_loss_scale,
+        threads=args.threads if args.threads > 0 else -1,
+        extra=tuple(extra),
+    )
+    pycolmap_options(opts)  # refuse bad settings before the solve
+    return opts
+
+
+class _Steps:
+    """One progress line on a terminal: the current step, the sweeps' max error, the time."""
+
+    def __init__(self) -> None:
+        import threading
+
+        from tqdm import tqdm
+
+        self.bar = tqdm(file=sys.stderr, leave=False, bar_format="{desc} [{elapsed}]", desc="starting")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._tick, daemon=True)
+        self._thread.start()
+
+    def _tick(self) -> None:  # keep the clock moving during a long step
+        while not self._stop.wait(0.5):
+            self.bar.refresh()
+
+    def step(self, name: str) -> None:
+        self.bar.set_description_str(name)
+
+    def sweep(self, sweep: int, max_error: float) -> None:
+        self.bar.set_description_str(f"sweep {sweep}: max {max_error:.4f} px")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.bar.close()
+
+
+def _progress(args: argparse.Namespace) -> _Steps | None:
+    return _Steps() if not args.quiet and sys.stderr.isatty() else None
 
 
 def _setup_logging(quiet: bool, verbose: bool) -> None:
@@ -81,32 +199,64 @@ def _run_solve(args: argparse.Namespace) -> int:
         raise ValueError("--threads must be >= 0")
     if args.max_sweeps < 1:
         raise ValueError("--max-sweeps must be >= 1")
+    if args.num_overlays < 0:
+        raise ValueError("--num-overlays must be >= 0")
     opts = SolveModelOptions(
         solver=SolverOptions(norm=args.norm, threads=args.threads, max_sweeps=args.max_sweeps),
         init=args.init,
         align=not args.no_align,
         text=args.text,
         overwrite=args.overwrite,
+        keep_components=args.keep_components,
+        images=args.images,
+        num_overlays=args.num_overlays,
+        bundle_adjust=_bundle_options(args) if args.bundle_adjust else None,
     )
-    bar = None
-    progress = None
-    if not args.quiet and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(desc="sweeps", unit="sweep", file=sys.stderr, leave=False)
-
-        def progress(sweep: int, max_error: float) -> None:
-            bar.update(1)
-            bar.set_postfix_str(f"max {max_error:.4f} px")
-
+    bar = _progress(args)
     try:
-        report = solve_model(args.input_model, args.output_dir, opts, progress=progress)
+        with _redirect(bar):
+            report = solve_model(
+                args.input_model, args.output_dir, opts,
+                progress=bar.sweep if bar else None, step=bar.step if bar else None,
+            )  # fmt: skip
     finally:
         if bar is not None:
             bar.close()
     if not args.quiet:
         print(summary(report))
         print(f"wrote {args.output_dir}")
+    return EXIT_OK
+
+
+def _redirect(bar: _Steps | None):
+    """Log lines above the progress line instead of through it."""
+    import contextlib
+
+    if bar is None:
+        return contextlib.nullcontext()
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    return logging_redirect_tqdm(loggers=[logger])
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from .model_report import format_report, report_model
+
+    if args.num_overlays < 0:
+        raise ValueError("--num-overlays must be >= 0")
+    bar = _progress(args)
+    try:
+        with _redirect(bar):
+            result = report_model(
+                args.model, args.reference, args.images, args.out, norm=args.norm,
+                num_overlays=args.num_overlays, overwrite=args.overwrite, step=bar.step if bar else None,
+            )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    print(format_report(result))
+    if args.out and not args.quiet:
+        print(f"wrote {args.out}")
     return EXIT_OK
 
 
@@ -120,8 +270,13 @@ def main(argv: list[str] | None = None) -> int:
     from .problem import ProblemError
 
     try:
+        from .bundle import set_pycolmap_logging
+
+        set_pycolmap_logging(args.verbose)
         if args.command == "solve":
             return _run_solve(args)
+        if args.command == "report":
+            return _run_report(args)
     except (ModelError, OutputError, ProblemError, ValueError) as exc:
         print(f"krot-colmap: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -8,14 +8,17 @@ lists only the keypoints that observe a 3D point.
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
+from .binary_check import BinaryModelError, check_binary_model
 from .problem import Problem, build_problem
 
 logger = logging.getLogger(__name__)
@@ -38,6 +41,8 @@ class Extracted:
     X_model : (n_points, 3) the input's points.
     n_points_dropped : points with fewer than 2 observations in registered images.
     n_images_unused : registered images without any observation of a kept point.
+    n_duplicate_observations : observations of a point by an image that already
+        observes it (legal in COLMAP; kept, each is one more residual).
     """
 
     problem: Problem
@@ -45,6 +50,7 @@ class Extracted:
     X_model: np.ndarray
     n_points_dropped: int
     n_images_unused: int
+    n_duplicate_observations: int = 0
 
 
 def _model_format(path: Path) -> str:
@@ -64,6 +70,16 @@ def _model_format(path: Path) -> str:
     raise ModelError(f"{path}: mixed .bin and .txt files, expected one complete set")
 
 
+def camera_model_num_params() -> dict[int, int]:
+    """Number of parameters of every camera ``model_id`` that pycolmap knows."""
+    table = {}
+    for name, model in pycolmap.CameraModelId.__members__.items():
+        if name != "INVALID":
+            camera = pycolmap.Camera.create_from_model_id(1, model, 1.0, 1, 1)
+            table[int(model)] = len(camera.params)
+    return table
+
+
 def read_model(path: str | Path) -> pycolmap.Reconstruction:
     """Read a COLMAP sparse model (binary or text), with a clear error."""
     path = Path(path)
@@ -71,7 +87,18 @@ def read_model(path: str | Path) -> pycolmap.Reconstruction:
         raise ModelError(f"{path}: no such folder")
     if not path.is_dir():
         raise ModelError(f"{path}: not a folder")
-    _model_format(path)
+    ext = _model_format(path)
+    rigs, frames = (path / f"rigs{ext}").is_file(), (path / f"frames{ext}").is_file()
+    if rigs != frames:
+        have, lack = ("rigs", "frames") if rigs else ("frames", "rigs")
+        raise ModelError(f"{path}: incomplete model, {have}{ext} without {lack}{ext} (COLMAP 3.12+ writes both)")
+    if ext == ".bin":
+        try:
+            check_binary_model(path, camera_model_num_params())
+        except BinaryModelError as exc:
+            raise ModelError(f"{path}: not a readable COLMAP model: {exc}") from None
+        except OSError as exc:
+            raise ModelError(f"{path}: cannot read the model ({exc.strerror or exc})") from None
     try:
         rec = pycolmap.Reconstruction(str(path))
     except BaseException as exc:  # pycolmap raises ValueError, IndexError, MemoryError
@@ -93,8 +120,68 @@ def check_rigs(rec: pycolmap.Reconstruction) -> None:
             )
 
 
+# Camera models with a focal length and ``cam_from_img`` onto the z = 1 plane.
+# Others (EQUIRECTANGULAR: ``focal_length_x`` crashes pycolmap 4.2 with a
+# segmentation fault) are refused before pycolmap is asked about them.
+SUPPORTED_CAMERA_MODELS = frozenset(
+    {
+        "SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "OPENCV_FISHEYE",
+        "FULL_OPENCV", "FOV", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "THIN_PRISM_FISHEYE",
+        "RAD_TAN_THIN_PRISM_FISHEYE", "SIMPLE_DIVISION", "DIVISION", "SIMPLE_FISHEYE", "FISHEYE",
+    }
+)  # fmt: skip
+
+# Largest pixel distance between a keypoint and the re-projection of its
+# undistorted ray (``img_from_cam(cam_from_img(xy))``) that counts as a
+# working undistortion.
+UNDISTORT_TOL_PX = 0.01
+
+# Largest normalised coordinate of an undistorted keypoint (a ray 89.99994
+# degrees off the optical axis): beyond, the problem's arithmetic overflows.
+MAX_NORMALISED = 1e6
+
+# Largest deviation of a quaternion's norm from 1.
+QUAT_NORM_TOL = 1e-6
+
+
 def _focal(camera: pycolmap.Camera) -> tuple[float, float]:
     return float(camera.focal_length_x), float(camera.focal_length_y)
+
+
+def _check_camera(camera: pycolmap.Camera) -> None:
+    name = camera.model.name
+    if name not in SUPPORTED_CAMERA_MODELS:
+        raise ModelError(
+            f"camera {camera.camera_id} has the {name} model, which has no focal length "
+            "(supported: perspective and fisheye models)"
+        )
+    if not np.all(np.isfinite(np.asarray(camera.params, dtype=np.float64))):
+        raise ModelError(f"camera {camera.camera_id} has a NaN or inf parameter")
+
+
+def _undistort(camera: pycolmap.Camera, xy: np.ndarray, image_id: int) -> np.ndarray:
+    """(n, 2) ``cam_from_img(xy)``, checked by re-projection."""
+    uv = np.asarray(camera.cam_from_img(xy), dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(uv)):
+        raise ModelError(
+            f"image {image_id}: camera {camera.camera_id} ({camera.model.name}) cannot "
+            "undistort its keypoints (NaN or inf)"
+        )
+    if uv.size and float(np.abs(uv).max()) > MAX_NORMALISED:
+        raise ModelError(
+            f"image {image_id}: camera {camera.camera_id} ({camera.model.name}) cannot "
+            "undistort its keypoints (rays at 90 degrees to the optical axis; bad focal length?)"
+        )
+    ray = np.hstack([uv, np.ones((uv.shape[0], 1))])
+    back = np.asarray(camera.img_from_cam(ray, False), dtype=np.float64).reshape(-1, 2)
+    gap = np.abs(back - xy).max(axis=1) if xy.size else np.zeros(0)
+    if not np.all(gap <= UNDISTORT_TOL_PX):
+        worst = float(np.nanmax(np.where(np.isfinite(gap), gap, np.inf)))
+        raise ModelError(
+            f"image {image_id}: camera {camera.camera_id} ({camera.model.name}) cannot "
+            f"undistort its keypoints (re-projection off by {worst:.3g} px; bad parameters?)"
+        )
+    return uv
 
 
 def extract(rec: pycolmap.Reconstruction) -> Extracted:
@@ -109,14 +196,30 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
     image_ids = sorted(int(i) for i in rec.reg_image_ids())
     if not image_ids:
         raise ModelError("the model has no registered images")
+    if len(image_ids) == 1:
+        raise ModelError(f"the model has only 1 registered image (image {image_ids[0]}); need 2 or more")
     obs_img_l, obs_pid_l, uv_l = [], [], []
     R_all, t_all, focal_all = [], [], []
+    checked: set[int] = set()
     for j, image_id in enumerate(image_ids):
         image = rec.images[image_id]
+        if image.camera_id not in rec.cameras:
+            raise ModelError(f"image {image_id} ({image.name}) uses camera {image.camera_id}, which is not in the model")
+        camera = rec.cameras[image.camera_id]
+        if image.camera_id not in checked:
+            _check_camera(camera)
+            checked.add(image.camera_id)
         pose = image.cam_from_world()
+        quat = np.asarray(pose.rotation.quat, dtype=np.float64)
+        if not np.all(np.isfinite(quat)):
+            raise ModelError(f"image {image_id} ({image.name}) has a rotation that contains NaN or inf")
+        if abs(float(np.linalg.norm(quat)) - 1.0) > QUAT_NORM_TOL:
+            raise ModelError(
+                f"image {image_id} ({image.name}) has a rotation that is not orthonormal "
+                f"(quaternion of norm {float(np.linalg.norm(quat)):.6g})"
+            )
         R_all.append(pose.rotation.matrix())
         t_all.append(np.asarray(pose.translation, dtype=np.float64))
-        camera = rec.cameras[image.camera_id]
         focal_all.append(_focal(camera))
         points2D = image.get_observation_points2D()
         if not points2D:
@@ -125,7 +228,7 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
         pids = np.array([p.point3D_id for p in points2D], dtype=np.int64)
         if not np.all(np.isfinite(xy)):
             raise ModelError(f"image {image_id} ({image.name}) has a NaN or inf keypoint")
-        uv = np.asarray(camera.cam_from_img(xy), dtype=np.float64).reshape(-1, 2)
+        uv = _undistort(camera, xy, image_id)
         obs_img_l.append(np.full(pids.size, j, dtype=np.int64))
         obs_pid_l.append(pids)
         uv_l.append(uv)
@@ -134,10 +237,24 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
     obs_image = np.concatenate(obs_img_l)
     obs_pid = np.concatenate(obs_pid_l)
     uv = np.concatenate(uv_l)
+    all_pid_arr = np.fromiter((int(p) for p in rec.point3D_ids()), dtype=np.int64)
+    missing = ~np.isin(obs_pid, all_pid_arr)
+    if missing.any():
+        k = int(np.flatnonzero(missing)[0])
+        raise ModelError(
+            f"image {image_ids[int(obs_image[k])]} observes point3D_id {int(obs_pid[k])}, "
+            "which is not in points3D (incomplete or inconsistent model)"
+        )
     uniq, inverse, counts = np.unique(obs_pid, return_inverse=True, return_counts=True)
-    keep_pt = counts >= 2
+    # a point needs rays from 2 distinct images; repeats in one image are duplicates
+    pair = np.unique(inverse * len(image_ids) + obs_image)
+    n_images_per_point = np.bincount(pair // len(image_ids), minlength=uniq.size)
+    n_duplicates = int(obs_pid.size - pair.size)
+    keep_pt = n_images_per_point >= 2
+    if not keep_pt.any():
+        raise ModelError("no 3D point is observed in 2 or more registered images")
     n_dropped_obs_pts = int((~keep_pt).sum())
-    all_pids = {int(p) for p in rec.point3D_ids()}
+    all_pids = set(all_pid_arr.tolist())
     n_points_dropped = n_dropped_obs_pts + len(all_pids - {int(p) for p in uniq})
     keep_obs = keep_pt[inverse]
     point3D_ids = uniq[keep_pt]
@@ -160,7 +277,7 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
     problem = build_problem(
         R, focal, uv, obs_image, obs_point, np.asarray(image_ids, dtype=np.int64)[sel], point3D_ids
     )
-    return Extracted(problem, t_model, X_model.reshape(-1, 3), n_points_dropped, n_unused)
+    return Extracted(problem, t_model, X_model.reshape(-1, 3), n_points_dropped, n_unused, n_duplicates)
 
 
 def apply_solution(
@@ -187,12 +304,55 @@ def apply_solution(
     return out
 
 
+def deregister_images(rec: pycolmap.Reconstruction, image_ids) -> None:
+    """De-register the frames of ``image_ids`` in place (their observations go too)."""
+    for image_id in sorted({int(i) for i in image_ids}):
+        frame_id = rec.images[image_id].frame_id
+        if rec.exists_frame(frame_id) and rec.frames[frame_id].has_pose:
+            rec.deregister_frame(frame_id)
+
+
+def _fsync_folder(folder: Path) -> None:
+    for path in sorted(folder.iterdir()):
+        with open(path, "rb") as f:
+            os.fsync(f.fileno())
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def write_model(rec: pycolmap.Reconstruction, folder: Path, text: bool = False) -> None:
-    """Write ``rec`` into an existing empty ``folder``."""
+    """Write ``rec`` into an existing empty ``folder``, then check what is on disk.
+
+    pycolmap's writers do not report a failed write (a full disk or a file size
+    limit leaves truncated files and no exception), so the files are synced
+    and read back: their layout (binary) and their counts must match ``rec``.
+
+    Raises
+    ------
+    OSError
+        When the written model is incomplete (``errno.EIO``).
+    """
     if text:
         rec.write_text(str(folder))
     else:
         rec.write_binary(str(folder))
+    _fsync_folder(folder)
+    try:
+        if not text:
+            check_binary_model(folder, camera_model_num_params())
+        back = pycolmap.Reconstruction(str(folder))
+        same = (
+            back.num_reg_images() == rec.num_reg_images()
+            and back.num_points3D() == rec.num_points3D()
+            and back.compute_num_observations() == rec.compute_num_observations()
+        )
+    except (BinaryModelError, ValueError, IndexError, RuntimeError, MemoryError) as exc:
+        raise OSError(errno.EIO, f"the written model is incomplete (disk full?): {exc}", str(folder)) from None
+    if not same:
+        raise OSError(errno.EIO, "the written model does not read back the same (disk full?)", str(folder))
 
 
 def finite_model(t: np.ndarray, X: np.ndarray) -> bool:

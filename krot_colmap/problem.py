@@ -129,3 +129,28 @@ def build_problem(
         cam_ptr=cam_ptr,
         cam_obs=cam_obs,
     )
+
+
+def subproblem(problem: Problem, keep_image: np.ndarray, keep_point: np.ndarray) -> Problem:
+    """The problem restricted to some images and points, re-indexed.
+
+    Parameters
+    ----------
+    keep_image : (n_images,) bool.  keep_point : (n_points,) bool.
+        Observations are kept where both their image and point are kept.
+
+    Raises
+    ------
+    ProblemError
+        When fewer than two images or no point are left.
+    """
+    p = problem
+    keep_image = np.asarray(keep_image, dtype=bool)
+    keep_point = np.asarray(keep_point, dtype=bool)
+    obs = keep_image[p.obs_image] & keep_point[p.obs_point]
+    img_index = np.cumsum(keep_image) - 1
+    pt_index = np.cumsum(keep_point) - 1
+    return build_problem(
+        p.R[keep_image], p.focal[keep_image], p.uv[obs], img_index[p.obs_image[obs]],
+        pt_index[p.obs_point[obs]], p.image_ids[keep_image], p.point3D_ids[keep_point],
+    )  # fmt: skip

@@ -1,0 +1,319 @@
+"""``report.html``: one self-contained page, plots as PNG embedded in base64.
+
+matplotlib is imported lazily and used through its Agg canvas only (no
+pyplot, no global backend).  Everything the page shows comes in a
+:class:`Page`; this module computes no statistics of its own.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+STAT_COLUMNS = (
+    ("max_px", "max"), ("mean_px", "mean"), ("median_px", "median"), ("rmse_px", "RMSE"),
+    ("p90_px", "p90"), ("p99_px", "p99"), ("n_observations", "obs"), ("n_behind", "behind"),
+)  # fmt: skip
+MAX_PLOT_POINTS = 20000
+COLORS = ("#7f7f7f", "#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+
+
+@dataclass
+class Views:
+    """Camera centres and points of a reference and of a compared model, aligned.
+
+    Attributes
+    ----------
+    ref_points, points : (n, 3) and (m, 3) points.
+    ref_centers, centers : (a, 3) and (b, 3) camera centres.
+    up : (3,) the scene's up direction (for the side view).
+    labels : names of the reference and the compared model.
+    """
+
+    ref_points: np.ndarray
+    points: np.ndarray
+    ref_centers: np.ndarray
+    centers: np.ndarray
+    up: np.ndarray
+    labels: tuple[str, str] = ("original", "solved")
+
+
+@dataclass
+class Page:
+    """What ``report.html`` shows.
+
+    Attributes
+    ----------
+    title : page title.
+    headline : short lines at the top (the ten-second read).
+    stages : (name, error_stats dict) rows of the numbers table.
+    errors : name -> (n_obs,) per-observation errors for the histogram.
+    per_image : name -> ((n_images,) image_ids, (n_images,) max error).
+    history : max error at the start and after each sweep, or None.
+    optimum : (value, label) of the horizontal line on the convergence curve.
+    views : top-down and side views, or None.
+    comparisons : (name, :func:`krot_colmap.compare.compare` summary) rows.
+    tables : (caption, column names, rows) extra tables.
+    images : (caption, relative path) pictures written beside the page (linked).
+    notes : free lines at the end.
+    """
+
+    title: str
+    headline: list[str] = field(default_factory=list)
+    stages: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    errors: dict[str, np.ndarray] = field(default_factory=dict)
+    per_image: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    history: list[float] | None = None
+    optimum: tuple[float, str] | None = None
+    views: Views | None = None
+    comparisons: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    tables: list[tuple[str, list[str], list[list[Any]]]] = field(default_factory=list)
+    images: list[tuple[str, str]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def _figure(width: float = 7.0, height: float = 3.6):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def histogram_png(errors: dict[str, np.ndarray]) -> str:
+    """Histograms of per-observation errors on log-spaced bins (log x)."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    finite = {k: np.asarray(v)[np.isfinite(v)] for k, v in errors.items()}
+    pos = np.concatenate([v[v > 0] for v in finite.values()] + [np.zeros(0)])
+    lo = max(float(pos.min()), 1e-6) if pos.size else 1e-3
+    hi = float(pos.max()) if pos.size else 1.0
+    bins = np.geomspace(lo, max(hi, lo * 10), 60)
+    for (name, v), color in zip(finite.items(), COLORS[1:], strict=False):
+        if v.size:
+            ax.hist(np.clip(v, lo, None), bins=bins, histtype="step", lw=1.6, color=color, label=name)
+            ax.axvline(float(v.max()), color=color, ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("reprojection error per observation [px] (dashed: max)")
+    ax.set_ylabel("observations")
+    ax.legend()
+    return _png(fig)
+
+
+def per_image_png(per_image: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
+    """Grouped bars of the max error of every image, one colour per model."""
+    ids = sorted({int(i) for ids, _ in per_image.values() for i in ids})
+    pos = {i: k for k, i in enumerate(ids)}
+    fig = _figure(max(7.0, min(16.0, 0.12 * len(ids) * len(per_image))), 3.6)
+    ax = fig.add_subplot()
+    width = 0.8 / max(1, len(per_image))
+    for s, ((name, (img, mx)), color) in enumerate(zip(per_image.items(), COLORS[1:], strict=False)):
+        x = np.array([pos[int(i)] for i in img], dtype=float) + (s - (len(per_image) - 1) / 2) * width
+        ax.bar(x, np.nan_to_num(np.asarray(mx, dtype=float), posinf=0.0), width=width, color=color, label=name)
+    if len(ids) <= 40:
+        ax.set_xticks(range(len(ids)), [str(i) for i in ids], rotation=90 if len(ids) > 15 else 0)
+        ax.set_xlabel("image_id")
+    else:
+        ax.set_xlabel("images (by image_id)")
+    ax.set_ylabel("max error [px]")
+    ax.legend()
+    return _png(fig)
+
+
+def convergence_png(history: list[float], optimum: tuple[float, str] | None) -> str:
+    """Max error per sweep (log y), with the final value marked."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    h = np.asarray(history, dtype=float)
+    ax.plot(np.arange(h.size), h, "o-", color=COLORS[1], ms=3, label="max error after sweep")
+    if optimum is not None:
+        value, label = optimum
+        ax.axhline(value, color=COLORS[2], ls="--", lw=1.2, label=f"{label}: {value:.4f} px")
+        ax.plot([h.size - 1], [value], "*", color=COLORS[2], ms=12)
+    fin = h[np.isfinite(h)]
+    if fin.size and np.all(fin > 0) and fin.max() > 20 * fin.min():
+        ax.set_yscale("log")
+    ax.set_xlabel("sweep (0 = start)")
+    ax.set_ylabel("max error [px]")
+    ax.legend()
+    return _png(fig)
+
+
+def view_basis(ref_points: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(3, 3) rows ``e1, e2, up``: ``e1`` the main horizontal direction of the points."""
+    u = np.asarray(up, dtype=float)
+    u = u / np.linalg.norm(u)
+    p = np.asarray(ref_points, dtype=float).reshape(-1, 3)
+    seed = np.eye(3)[int(np.argmin(np.abs(u)))]
+    e1 = seed - (seed @ u) * u
+    if p.shape[0] >= 3:
+        q = p - np.median(p, axis=0)
+        q = q - np.outer(q @ u, u)
+        _, _, vt = np.linalg.svd(q[np.all(np.isfinite(q), axis=1)], full_matrices=False)
+        if np.linalg.norm(vt[0] - (vt[0] @ u) * u) > 1e-6:
+            e1 = vt[0] - (vt[0] @ u) * u
+    e1 = e1 / np.linalg.norm(e1)
+    return np.stack([e1, np.cross(u, e1), u])
+
+
+def _subsample(x: np.ndarray, n: int = MAX_PLOT_POINTS) -> np.ndarray:
+    if x.shape[0] <= n:
+        return x
+    return x[np.linspace(0, x.shape[0] - 1, n).astype(int)]
+
+
+def views_png(v: Views) -> str:
+    """Top-down and side view, reference grey and compared blue; cameras as markers."""
+    B = view_basis(v.ref_points, v.up)
+    fig = _figure(11.0, 4.8)
+    axes = fig.subplots(1, 2)
+    pts = np.concatenate([v.ref_points, v.points]) @ B.T
+    cams = np.concatenate([v.ref_centers, v.centers]) @ B.T
+    lo, hi = np.percentile(pts, [1, 99], axis=0) if pts.shape[0] else (np.zeros(3), np.ones(3))
+    if cams.shape[0]:  # every camera stays in view, the points' far tails may not
+        lo, hi = np.minimum(lo, cams.min(axis=0)), np.maximum(hi, cams.max(axis=0))
+    pad = 0.08 * (hi - lo) + 1e-9
+    lo, hi = lo - pad, hi + pad
+    for ax, (a, b), title in zip(axes, ((0, 1), (0, 2)), ("top-down", "side"), strict=True):
+        for pts, ctr, color, label in (
+            (v.ref_points, v.ref_centers, COLORS[0], v.labels[0]),
+            (v.points, v.centers, COLORS[1], v.labels[1]),
+        ):
+            q = _subsample(pts) @ B.T
+            ref = color == COLORS[0]
+            ax.scatter(q[:, a], q[:, b], s=6 if ref else 1.2, color=color, alpha=0.45 if ref else 0.7, lw=0,
+                       label=f"{label} points")  # fmt: skip
+            c = ctr @ B.T
+            marker = "^" if color == COLORS[0] else "x"
+            ax.scatter(c[:, a], c[:, b], s=28, color="k" if color == COLORS[0] else COLORS[2],
+                       marker=marker, label=f"{label} cameras")  # fmt: skip
+        ax.set_xlim(lo[a], hi[a])
+        ax.set_ylim(lo[b], hi[b])
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_title(title)
+        ax.set_xlabel("main horizontal axis")
+        ax.set_ylabel("second horizontal axis" if b == 1 else "up")
+    axes[0].legend(loc="best", fontsize=7, markerscale=3)
+    return _png(fig)
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return f"{int(x):,}"
+    if isinstance(x, (float, np.floating)):
+        if not np.isfinite(x):
+            return str(x)
+        return f"{x:.4g}" if abs(x) < 1e-3 or abs(x) >= 1e5 else f"{x:.4f}"
+    return str(x)
+
+
+def _table(head: list[str], rows: list[list[Any]], caption: str | None = None) -> str:
+    cap = f"<caption>{html.escape(caption)}</caption>" if caption else ""
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return f"<table>{cap}<thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def comparison_rows(comparisons: list[tuple[str, dict[str, Any]]]) -> list[list[Any]]:
+    """One row per comparison: similarity, point / camera distances, Chamfer."""
+    rows = []
+    for name, c in comparisons:
+        r, p, cam, ch = c["robust"], c["points"], c["cameras"], c["chamfer"]
+        rows.append([
+            name, c["n_points"], r["scale"], r["inlier_fraction"], p["rmse"], p["median"], p["p90"],
+            p["max"], p["rmse_rel"], cam.get("rmse"), cam.get("max"), cam.get("rmse_rel"),
+            ch["chamfer"], ch["chamfer_rel"], c["point_to_point"]["points"]["rmse"],
+        ])  # fmt: skip
+    return rows
+
+
+COMPARISON_HEAD = [
+    "model vs reference", "points", "scale", "inliers", "point RMSE", "median", "p90", "max",
+    "RMSE / extent", "camera RMSE", "camera max", "camera RMSE / extent", "Chamfer",
+    "Chamfer / extent", "point RMSE (plain fit)",
+]  # fmt: skip
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1150px;color:#222}
+h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ccc}
+.headline{font-size:1.1em;background:#f4f7fb;padding:.6em 1em;border-left:4px solid #1f77b4}
+table{border-collapse:collapse;margin:.5em 0;font-size:.88em}
+td,th{border:1px solid #ccc;padding:.2em .55em;text-align:right}
+td:first-child,th:first-child{text-align:left}caption{text-align:left;font-weight:bold}
+img.plot{max-width:100%;display:block;margin:.4em 0}p.note{color:#555;font-size:.9em}
+"""
+
+
+def render(page: Page) -> str:
+    """The whole page as one HTML string (UTF-8, no external resources)."""
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en">',
+        "<head>",
+        '<meta charset="utf-8">',
+        f"<title>{html.escape(page.title)}</title>",
+        f"<style>{_CSS}</style>",
+        "</head>",
+        "<body>",
+        f"<h1>{html.escape(page.title)}</h1>",
+    ]
+    if page.headline:
+        parts.append('<div class="headline">' + "<br>".join(html.escape(x) for x in page.headline) + "</div>")
+    if page.stages:
+        head = ["reprojection error [px]"] + [label for _, label in STAT_COLUMNS]
+        rows = [[name] + [s.get(key) for key, _ in STAT_COLUMNS] for name, s in page.stages]
+        parts += ["<h2>Numbers</h2>", _table(head, rows)]
+    if page.comparisons:
+        parts += [
+            "<h2>Geometry against the reference (open3d)</h2>",
+            _table(COMPARISON_HEAD, comparison_rows(page.comparisons)),
+            '<p class="note">Distances after a robust 7-DoF similarity (RANSAC on the '
+            "point3D_id correspondences, then trimmed re-estimation), in the reference's units; "
+            "/ extent: divided by the diagonal of the 2nd-98th percentile box of the reference "
+            "points. Chamfer: the sum of both mean nearest-neighbour distances.</p>",
+        ]
+    plots = []
+    if page.errors:
+        plots.append(("histogram", "Error per observation", histogram_png(page.errors)))
+    if page.per_image:
+        plots.append(("per-image", "Max error per image", per_image_png(page.per_image)))
+    if page.history:
+        plots.append(("convergence", "Convergence", convergence_png(page.history, page.optimum)))
+    if page.views is not None:
+        plots.append(("views", "Cameras and points after alignment", views_png(page.views)))
+    for pid, caption, data in plots:
+        parts += [
+            f"<h2>{html.escape(caption)}</h2>",
+            f'<img class="plot" id="plot-{pid}" alt="{html.escape(caption)}" '
+            f'src="data:image/png;base64,{data}">',
+        ]
+    for caption, head, rows in page.tables:
+        parts += [f"<h2>{html.escape(caption)}</h2>", _table(head, rows)]
+    if page.images:
+        parts.append("<h2>Files beside this page</h2><ul>")
+        parts += [
+            f'<li><a href="{html.escape(path, quote=True)}">{html.escape(caption)}</a></li>'
+            for caption, path in page.images
+        ]
+        parts.append("</ul>")
+    parts += [f'<p class="note">{html.escape(n)}</p>' for n in page.notes]
+    parts += ["</body>", "</html>", ""]
+    return "\n".join(parts)

@@ -1,0 +1,211 @@
+"""Bad input end to end through the CLI: the corpus of scripts/make_bad_models.py.
+
+Every error case must end with exit 2, one line on stderr, no traceback, no
+output folder and the input folder byte-identical; every ok case with exit 0
+and a finite model.  Output-side failures (not writable, disk full, Ctrl-C)
+are simulated here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+from conftest import SAMPLES, SHARED_DATA, load_script
+
+from krot_colmap.cli import main
+
+CLI = [sys.executable, "-m", "krot_colmap", "solve"]
+
+
+def _digest(path: Path) -> dict[str, str]:
+    if not path.exists():
+        return {}
+    if path.is_file():
+        return {path.name: hashlib.sha256(path.read_bytes()).hexdigest()}
+    return {
+        str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+        if p.is_file()
+        else "dir"
+        for p in sorted(path.rglob("*"))
+    }
+
+
+@pytest.fixture(scope="session")
+def corpus(tmp_path_factory):
+    root = tmp_path_factory.mktemp("corpus")
+    cases = load_script("make_bad_models").build_corpus(SAMPLES / "synthetic-small", root)
+    return root, {c["name"]: c for c in cases}
+
+
+def test_corpus_is_complete(corpus):
+    _, cases = corpus
+    assert len(cases) >= 50
+    assert {c["expect"] for c in cases.values()} == {"error", "ok"}
+
+
+def test_every_error_case_is_one_line_exit_2_and_input_untouched(corpus, tmp_path):
+    root, cases = corpus
+    errors = [c for c in cases.values() if c["expect"] == "error"]
+
+    def run(c):
+        src = root / c["name"]
+        before = _digest(src)
+        out = tmp_path / c["name"]
+        proc = subprocess.run(
+            [*CLI, str(src), str(out), "-q"], capture_output=True, text=True, timeout=120
+        )
+        problems = []
+        lines = proc.stderr.strip().splitlines()
+        if proc.returncode != 2:
+            problems.append(f"exit {proc.returncode}")
+        if len(lines) != 1 or "Traceback" in proc.stderr:
+            problems.append(f"{len(lines)} stderr lines")
+        elif c["needle"] not in lines[0].lower():
+            problems.append(f"no {c['needle']!r}")
+        if _digest(src) != before:
+            problems.append("input changed")
+        if out.exists():
+            problems.append("output written")
+        return (
+            f"{c['name']}: {', '.join(problems)}: {proc.stderr.strip()[-300:]}"
+            if problems
+            else None
+        )
+
+    with ThreadPoolExecutor(2) as pool:
+        failures = [f for f in pool.map(run, errors) if f]
+    assert not [p for p in tmp_path.iterdir()], "leftovers beside the outputs"
+    assert not failures, "\n".join(failures)
+
+
+def _solve_ok(root: Path, name: str, out: Path, capsys) -> dict:
+    before = _digest(root / name)
+    assert main(["solve", str(root / name), str(out), "-q"]) == 0, capsys.readouterr().err
+    assert _digest(root / name) == before
+    rec = pycolmap.Reconstruction(str(out))
+    assert rec.num_points3D() > 0
+    xyz = np.array([p.xyz for p in rec.points3D.values()])
+    centres = np.array([rec.images[i].projection_center() for i in rec.reg_image_ids()])
+    assert np.all(np.isfinite(xyz)) and np.all(np.isfinite(centres))
+    return json.loads((out / "report.json").read_text())
+
+
+def test_duplicate_observations_are_kept_and_counted(corpus, tmp_path, capsys):
+    root, _ = corpus
+    for name in ("duplicate_observation", "duplicate_observation_text"):
+        report = _solve_ok(root, name, tmp_path / name, capsys)
+        assert report["counts"]["duplicate_observations"] == 1
+        assert report["counts"]["observations"] == 1201
+        assert report["after"]["n_behind"] == 0
+
+
+def test_points_behind_every_camera_are_reported_and_resolved(corpus, tmp_path, capsys):
+    root, _ = corpus
+    report = _solve_ok(root, "points_behind_every_camera", tmp_path / "o", capsys)
+    assert report["before"]["n_behind"] == report["before"]["n_observations"] > 0
+    assert report["after"]["n_behind"] == 0
+    assert report["after"]["max_px"] is not None and np.isfinite(report["after"]["max_px"])
+
+
+def _run_cli(args, **kw):
+    return subprocess.run(
+        [*CLI, *map(str, args)], capture_output=True, text=True, timeout=300, **kw
+    )
+
+
+def test_output_not_writable(tmp_path, monkeypatch, capsys):
+    parent = tmp_path / "locked"
+    parent.mkdir()
+    parent.chmod(0o555)
+    try:
+        if os.geteuid() == 0:  # root ignores permission bits: deny what they would deny
+            import krot_colmap.output
+
+            real = os.access
+            monkeypatch.setattr(
+                krot_colmap.output.os, "access",
+                lambda path, mode: False if Path(path) == parent.resolve() and mode & os.W_OK else real(path, mode),
+            )  # fmt: skip
+            assert main(["solve", str(SAMPLES / "crane-mast"), str(parent / "out"), "-q"]) == 2
+            err = capsys.readouterr().err
+        else:
+            proc = _run_cli([SAMPLES / "crane-mast", parent / "out", "-q"])
+            assert proc.returncode == 2
+            err = proc.stderr
+    finally:
+        parent.chmod(0o755)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "not writable" in lines[0], err
+    assert list(parent.iterdir()) == []
+
+
+def test_output_is_a_file(tmp_path):
+    target = tmp_path / "out"
+    target.write_text("mine")
+    proc = _run_cli([SAMPLES / "crane-mast", target, "-q"])
+    assert proc.returncode == 2 and "not a folder" in proc.stderr and target.read_text() == "mine"
+
+
+def _small_disk():
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
+    resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+
+
+def test_disk_full_leaves_nothing(tmp_path):
+    # pycolmap's writers swallow failed writes: the read-back check must catch them
+    src = tmp_path / "in"
+    shutil.copytree(SAMPLES / "synthetic-small", src)
+    before = _digest(src)
+    out = tmp_path / "out"
+    proc = _run_cli([src, out, "-q"], preexec_fn=_small_disk)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "incomplete" in lines[0] or "too large" in lines[0].lower()
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]
+    assert _digest(src) == before
+
+
+def _big_model(tmp_path_factory) -> Path:
+    shared = SHARED_DATA / "sceaux-castle" / "model"
+    if shared.is_dir():
+        return shared
+    path = tmp_path_factory.mktemp("big") / "model"
+    load_script("make_synthetic_model").make_synthetic_model(
+        path, num_images=40, num_points=3000, noise_px=1.0, seed=3
+    )
+    return path
+
+
+def test_sigint_during_the_solve_leaves_nothing(tmp_path_factory, tmp_path):
+    src = _big_model(tmp_path_factory)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([*CLI, str(src), str(out)], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    seen = []
+    for line in proc.stderr:  # wait until the solver runs
+        seen.append(line)
+        if "init (" in line or time.monotonic() > deadline:
+            break
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    rest = proc.stderr.read()
+    rc = proc.wait(timeout=120)
+    assert rc == 130, "".join(seen) + rest
+    errors = [ln for ln in rest.strip().splitlines() if "INFO" not in ln]
+    assert errors == ["krot-colmap: interrupted; nothing was written"], rest
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
