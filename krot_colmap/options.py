@@ -22,6 +22,9 @@ class SolverOptions:
     cert_tol : largest norm of the min-norm point that counts as zero.
     zero_px : a max error at or below this many pixels counts as exact data
         (the optimum is 0; nothing is left to certify).
+    joint_eps : widest relative band of the joint steps' active set; the band
+        narrows by 4x whenever its min-norm point is zero or a step fails,
+        down to ``cert_eps``.
     max_active : cap on the pieces in a joint step (the largest are kept).
     inexact : the sub-problems of a sweep are solved to an active-set
         tolerance of ``inexact`` times the previous sweep's relative decrease
@@ -38,8 +41,9 @@ class SolverOptions:
     stall_rel: float = 1e-3
     joint_steps: int = 100
     cert_eps: float = 5e-4
-    cert_tol: float = 1e-4
+    cert_tol: float = 4e-5
     zero_px: float = 1e-7
+    joint_eps: float = 2e-3
     max_active: int = 400
     inexact: float = 0.1
     extrapolate: bool = True

@@ -177,8 +177,9 @@ def solve(
     """
     opts = options or SolverOptions()
     norm = NORM_CODES[opts.norm]
-    if opts.threads > 0:
-        numba.set_num_threads(min(opts.threads, numba.config.NUMBA_NUM_THREADS))
+    # 0: all cores (also after an earlier call that asked for fewer)
+    wanted = opts.threads if opts.threads > 0 else numba.config.NUMBA_NUM_THREADS
+    numba.set_num_threads(min(wanted, numba.config.NUMBA_NUM_THREADS))
     p = problem
     tic = time.perf_counter()
     t = np.ascontiguousarray(t0, dtype=np.float64).copy()
@@ -226,16 +227,19 @@ def solve(
             break
         if stalled:
             certified = False
+            # epsilon schedule: wide bands give long steps; the certificate is
+            # taken only at the narrowest band, cert_eps
+            eps_j = max(opts.cert_eps, opts.joint_eps)
             for _ in range(opts.joint_steps):
-                mnorm, moved = joint.step(t, X, err, opts.cert_eps, opts.cert_tol)
+                mnorm, moved = joint.step(t, X, err, eps_j, opts.cert_tol)
                 result.joint_steps += 1
                 err = residuals(p, t, X, opts.norm)
                 f = float(err.max())
-                if mnorm <= opts.cert_tol:
-                    certified = True
-                    break
-                if not moved:
-                    break
+                if mnorm <= opts.cert_tol or not moved:
+                    if eps_j <= opts.cert_eps:
+                        certified = mnorm <= opts.cert_tol
+                        break
+                    eps_j = max(opts.cert_eps, eps_j / 4.0)
             if certified:
                 result.sweeps = sweep
                 result.history.append(f)
