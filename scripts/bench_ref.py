@@ -1,0 +1,165 @@
+"""Convex references for the benchmark: Clarabel bisections.
+
+``triangulation_optimum`` solves one point's minimax triangulation with the
+cameras fixed (SOCP feasibility per test value, bisection);
+``timed_bisection`` runs the whole-problem bisection of ``tests/reference.py``
+under a wall-clock cap, recording every feasibility test.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+import time
+from pathlib import Path
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_SETTINGS = dict(
+    verbose=False,
+    max_iter=200,
+    tol_feas=1e-10,
+    tol_gap_abs=1e-10,
+    tol_gap_rel=1e-10,
+    tol_infeas_abs=1e-10,
+    tol_infeas_rel=1e-10,
+    presolve_enable=False,
+)
+
+
+def load_reference():
+    """``tests/reference.py`` as a module (loaded by path, like tests/conftest.py)."""
+    name = "krot_bench_reference"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tests" / "reference.py")
+    module = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def point_data(R, focal, uv, obs_image, t, obs):
+    """``(A, b, c, d)`` of one point: residual ``||A_i X + b_i|| / (c_i . X + d_i)``."""
+    j = obs_image[obs]
+    Rj = R[j]
+    f = focal[j]
+    x = uv[obs]
+    A = np.empty((obs.size, 2, 3))
+    A[:, 0] = f[:, :1] * (x[:, :1] * Rj[:, 2] - Rj[:, 0])
+    A[:, 1] = f[:, 1:] * (x[:, 1:] * Rj[:, 2] - Rj[:, 1])
+    tj = t[j]
+    b = np.stack([f[:, 0] * (x[:, 0] * tj[:, 2] - tj[:, 0]), f[:, 1] * (x[:, 1] * tj[:, 2] - tj[:, 1])], axis=1)
+    return A, b, Rj[:, 2].copy(), tj[:, 2].copy()
+
+
+def _max_residual(A, b, c, d, X):
+    z = c @ X + d
+    if np.any(z <= 0):
+        return math.inf
+    return float((np.linalg.norm(A @ X + b, axis=1) / z).max())
+
+
+def _feasible_point(A, b, c, d, gamma):
+    n = A.shape[0]
+    # s = h - G x in SOC(3) per residual: (gamma (c.x + d), A x + b).
+    G = np.empty((3 * n, 3))
+    h = np.empty(3 * n)
+    G[0::3] = -gamma * c
+    G[1::3] = -A[:, 0]
+    G[2::3] = -A[:, 1]
+    h[0::3] = gamma * d
+    h[1::3] = b[:, 0]
+    h[2::3] = b[:, 1]
+    settings = clarabel.DefaultSettings()
+    for k, v in _SETTINGS.items():
+        setattr(settings, k, v)
+    solver = clarabel.DefaultSolver(
+        sp.csc_matrix((3, 3)), np.zeros(3), sp.csc_matrix(G), h, [clarabel.SecondOrderConeT(3)] * n, settings
+    )
+    sol = solver.solve()
+    if sol.status == clarabel.SolverStatus.Solved:
+        return True, np.asarray(sol.x)
+    if sol.status == clarabel.SolverStatus.PrimalInfeasible:
+        return False, None
+    return None, None
+
+
+def triangulation_optimum(A, b, c, d, upper, rel_tol=1e-7, max_tests=80):
+    """Bracket ``min_X max_i ||A_i X + b_i|| / (c_i . X + d_i)`` by bisection.
+
+    ``upper`` is a feasible value (the start's max).  Returns ``(lo, hi, tests)``.
+    """
+    lo, hi = 0.0, float(upper)
+    tests = 0
+    while hi - lo > rel_tol * hi and tests < max_tests:
+        mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+        ok, x = _feasible_point(A, b, c, d, mid)
+        tests += 1
+        if ok is None:  # inconclusive within solver tolerance of the optimum
+            break
+        if ok:
+            hi = min(mid, _max_residual(A, b, c, d, x))
+        else:
+            lo = mid
+    return lo, hi, tests
+
+
+def timed_bisection(arrays, upper, target, time_cap, norm=2, rel_tol=1e-4):
+    """Whole-problem Clarabel bisection (``reference.feasible``) under a time cap.
+
+    Starts from the bracket ``[0, upper]`` (``upper`` = the start's max error)
+    and stops when ``hi <= target`` (within 0.1 % of the optimum), when the
+    bracket is within ``rel_tol`` or when ``time_cap`` seconds are spent.
+
+    Returns a dict: ``reached``, ``time_s`` (to ``target``, or total), ``lo``,
+    ``hi``, ``tests`` (gamma, feasible, seconds) and ``capped``.
+    """
+    ref = load_reference()
+    R, focal, uv, obs_image, obs_point = arrays
+    n_points = int(obs_point.max()) + 1
+    lo, hi = 0.0, float(upper)
+    tests = []
+    tic = time.perf_counter()
+    reached_at = None
+    capped = False
+    while hi - lo > rel_tol * hi:
+        if hi <= target:
+            reached_at = time.perf_counter() - tic
+            break
+        left = time_cap - (time.perf_counter() - tic)
+        if left <= 1.0:
+            capped = True
+            break
+        mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+        t1 = time.perf_counter()
+        try:
+            ok, t, X = ref.feasible(
+                R, focal, uv, obs_image, obs_point, mid, norm, n_points=n_points, time_limit=left
+            )
+        except ref.ReferenceSolverError as exc:
+            tests.append((mid, None, time.perf_counter() - t1))
+            if time.perf_counter() - tic >= time_cap - 1.0:
+                capped = True
+                break
+            return dict(reached=False, time_s=time.perf_counter() - tic, lo=lo, hi=hi, tests=tests,
+                        capped=False, error=str(exc)[:200])  # fmt: skip
+        tests.append((mid, bool(ok), time.perf_counter() - t1))
+        if ok:
+            hi = min(mid, float(ref.residuals(R, focal, uv, obs_image, obs_point, t, X, norm).max()))
+        else:
+            lo = mid
+    if reached_at is None and hi <= target:
+        reached_at = time.perf_counter() - tic
+    total = time.perf_counter() - tic
+    return dict(
+        reached=reached_at is not None,
+        time_s=reached_at if reached_at is not None else total,
+        lo=lo, hi=hi, tests=tests, capped=capped,
+    )  # fmt: skip

@@ -1,0 +1,69 @@
+"""The benchmark script runs on a tiny case and writes its JSON and Markdown.
+
+Not a timed test: nothing here asserts on speed.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_benchmark_quick_writes_json_and_markdown(tmp_path):
+    out = tmp_path / "bench"
+    proc = subprocess.run(
+        [
+            sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--out", str(out),
+            "--only", "kernel,tower,scaling", "--sizes", "tiny-2k", "--runs", "1",
+        ],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    res = json.loads((out / "benchmark.json").read_text())
+    for key in ("meta", "kernel", "tower", "scaling", "summary", "notes"):
+        assert key in res, key
+    for section in ("kernel", "tower", "scaling"):
+        assert "error" not in res[section], res[section].get("error")
+    k = res["kernel"]
+    assert k["mean_us_batch"] > 0 and k["fdm_iters_max"] >= 1
+    assert k["ref_max_rel_diff"] < 1e-3  # our triangulations agree with Clarabel's
+    tw = res["tower"]
+    assert tw["reference"]["value_px"] > 0 and tw["reference"]["source"]
+    assert set(tw["paper_init"]) >= {"1"}
+    assert set(tw["peers"]) == {"convex_bisection", "glomap_positioner", "bundle_adjustment"}
+    for name, peer in tw["peers"].items():
+        assert "error" not in peer, (name, peer)
+        assert peer["time_s"] > 0
+    rows = res["scaling"]["rows"]
+    assert rows and rows[0]["n_obs"] > 0 and rows[0]["peak_rss_mb"] > 0
+    assert all({"item", "figure", "baseline", "ratio", "target", "met"} <= set(r) for r in res["summary"])
+    assert any(r["target"] != "—" for r in res["summary"])
+
+    md = (out / "benchmark.md").read_text()
+    for heading in ("# krot_colmap benchmark", "## Summary", "## Triangulation kernel", "## Tower solve",
+                    "## Scaling", "## Numba compilation", "## Notes"):  # fmt: skip
+        assert heading in md, heading
+    assert "| item | figure | baseline | ratio | target | met | notes |" in md
+    assert str(ROOT) not in md  # no absolute paths of this machine
+
+
+def test_reference_cache_is_seeded_and_reused(tmp_path):
+    out = tmp_path / "bench"
+    base = [sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--quick", "--out", str(out),
+            "--only", "tower", "--no-peers", "--runs", "1"]  # fmt: skip
+    seeded = subprocess.run(
+        base + ["--reference-value", "1.2886", "--reference-source", "test value"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert seeded.returncode == 0, seeded.stderr[-2000:]
+    cache = json.loads((out / "cache" / "reference.json").read_text())
+    (entry,) = cache.values()
+    assert entry["value_px"] == 1.2886 and entry["source"] == "test value"
+    again = subprocess.run(base, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    ref = json.loads((out / "benchmark.json").read_text())["tower"]["reference"]
+    assert ref["cached"] and ref["source"] == "test value"
