@@ -77,6 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="when the image-point graph falls apart (no common scale): write the component with the "
         "most observations, or every one, each solved and aligned to the input separately",
     )  # fmt: skip
+    s.add_argument(
+        "--json-only", action="store_true",
+        help="write the model and report.json only: no report.html, compare.ply or open3d comparison "
+        "(saves about 2 s; not with --images or --bundle-adjust)",
+    )  # fmt: skip
     s.add_argument("--images", metavar="DIR", help="photos folder: overlays of the worst images beside the report")
     s.add_argument("--num-overlays", type=int, default=4, metavar="N", help="how many of the worst images get an overlay")
     s.add_argument(
@@ -201,6 +206,8 @@ def _run_solve(args: argparse.Namespace) -> int:
         raise ValueError("--max-sweeps must be >= 1")
     if args.num_overlays < 0:
         raise ValueError("--num-overlays must be >= 0")
+    if args.json_only and (args.images or args.bundle_adjust):
+        raise ValueError("--json-only cannot be combined with --images or --bundle-adjust")
     opts = SolveModelOptions(
         solver=SolverOptions(norm=args.norm, threads=args.threads, max_sweeps=args.max_sweeps),
         init=args.init,
@@ -211,6 +218,7 @@ def _run_solve(args: argparse.Namespace) -> int:
         images=args.images,
         num_overlays=args.num_overlays,
         bundle_adjust=_bundle_options(args) if args.bundle_adjust else None,
+        extras=not args.json_only,
     )
     bar = _progress(args)
     try:

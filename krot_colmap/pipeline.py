@@ -51,6 +51,8 @@ class SolveModelOptions:
     num_overlays : how many images get an overlay.
     bundle_adjust : bundle-adjust the solved model (written to ``ba/``) and the
         input, with these settings; None: no bundle adjustment.
+    extras : write report.html, compare.ply and the open3d comparison (and
+        overlays / BA when asked); False: the model and report.json only.
     """
 
     solver: SolverOptions = field(default_factory=SolverOptions)
@@ -62,6 +64,7 @@ class SolveModelOptions:
     images: str | None = None
     num_overlays: int = 4
     bundle_adjust: BundleOptions | None = None
+    extras: bool = True
 
 
 def _versions() -> dict[str, str]:
@@ -179,12 +182,14 @@ def solve_model(
     with atomic_folder(output_dir) as tmp:
         step("writing the model")
         write_model(out_rec, tmp, text=opts.text)
-        report.update(
-            solve_extras(
-                tmp, rec, ex, t, X, out_rec, report, norm=norm, images=opts.images,
-                num_overlays=opts.num_overlays, bundle=opts.bundle_adjust, text=opts.text, step=step,
-            )
-        )  # fmt: skip
+        if opts.extras:
+            report.update(
+                solve_extras(
+                    tmp, rec, ex, t, X, out_rec, report, norm=norm, images=opts.images,
+                    num_overlays=opts.num_overlays, bundle=opts.bundle_adjust, text=opts.text,
+                    step=step,
+                )
+            )  # fmt: skip
         (tmp / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     logger.info("wrote %s (%.2f s)", output_dir, time.perf_counter() - tic)
     return report

@@ -115,6 +115,8 @@ class _Joint:
         self.norm = norm
         self.fixed = fixed_image
         self.max_active = max_active
+        self.last_obs = np.empty(0, dtype=np.int64)
+        self.last_weights = np.empty(0)
 
     def min_norm(self, t, X, err, eps):
         p = self.p
@@ -126,7 +128,18 @@ class _Joint:
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm,
             cand.astype(np.int64), f * (1.0 - eps), self.fixed,
         )  # fmt: skip
-        weights, mnorm = joint_min_norm(obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size)
+        init = np.zeros(obs.size)
+        if self.last_obs.size and obs.size:
+            # warm start from the last step's weights on the same observations
+            pos = np.minimum(np.searchsorted(self.last_obs, obs), self.last_obs.size - 1)
+            same = self.last_obs[pos] == obs
+            init[same] = self.last_weights[pos[same]]
+        weights, mnorm = joint_min_norm(
+            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init
+        )
+        order = np.argsort(obs, kind="stable")
+        self.last_obs = obs[order]
+        self.last_weights = weights[order]
         return obs, grad, weights, mnorm
 
     def step(self, t, X, err, eps, tol):

@@ -94,6 +94,19 @@ def test_text_output_and_input_init(tmp_path):
     assert report["options"]["init"] == "input"
 
 
+def test_json_only_writes_the_model_and_report_json_alone(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "--json-only", "-q"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["cameras.bin", "images.bin", "points3D.bin", "rigs.bin", "frames.bin", "report.json"]
+    )
+    report = json.loads((out / "report.json").read_text())
+    assert "compare" not in report and report["options"]["extras"] is False
+    assert main(["solve", str(SAMPLES / "crane-mast"), str(tmp_path / "p"), "--json-only", "--bundle-adjust"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--json-only" in err[0]
+
+
 def test_refuses_non_empty_output_and_overwrites_on_request(tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._jit import jit
 from .line_search import line_search
-from .meb import min_norm_point_gram
+from .meb import min_norm_point_gram_warm
 from .residuals import num_pieces, piece_signs, project_numerator
 
 
@@ -102,13 +102,14 @@ def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thres
 
 
 @jit
-def joint_min_norm(obs, grad, obs_image, obs_point, max_iter):
+def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     """Min-norm point of the hull of sparse joint gradients.
 
     Parameters
     ----------
     obs : (K,) int64.  grad : (K, 6) unit vectors from :func:`active_gradients`.
     obs_image, obs_point : (n_obs,) int64.  max_iter : int.
+    init : (K,) float64 warm-start weights (e.g. the last step's), zeros for none.
 
     Returns
     -------
@@ -129,7 +130,7 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter):
             gram[a, b] = s
             gram[b, a] = s
     weights = np.empty(K)
-    sq = min_norm_point_gram(gram, K, weights, max_iter)
+    sq = min_norm_point_gram_warm(gram, K, weights, max_iter, init)
     return weights, math.sqrt(max(sq, 0.0))
 
 

@@ -137,6 +137,44 @@ def meb_center_small(G, k, out):
 
 
 @jit
+def _minor_cycle(gram, corral, s, lam, mu, first, k):
+    """Wolfe's minor cycle: move to the affine min-norm point of the corral,
+    dropping vectors whose weight would turn negative.  Returns the new size."""
+    for _minor in range(k + 2):
+        if not _solve_affine(gram, corral, s, mu):
+            # affinely dependent corral: drop the newest vector
+            return s - 1
+        all_pos = True
+        for a in range(s):
+            if mu[a] <= 1e-15:
+                all_pos = False
+        if all_pos:
+            for a in range(s):
+                lam[a] = mu[a]
+            return s
+        theta = 1.0
+        for a in range(s):
+            if mu[a] <= 1e-15:
+                denom = lam[a] - mu[a]
+                if denom > 0.0:
+                    theta = min(theta, lam[a] / denom)
+        for a in range(s):
+            lam[a] = theta * mu[a] + (1.0 - theta) * lam[a]
+        w = 0
+        for a in range(s):
+            if lam[a] > 1e-15:
+                corral[w] = corral[a]
+                lam[w] = lam[a]
+                w += 1
+        s = w
+        if s == 0:
+            corral[0] = first
+            lam[0] = 1.0
+            return 1
+    return s
+
+
+@jit
 def min_norm_point_gram(gram, k, weights, max_iter):
     """Wolfe's min-norm-point algorithm on the convex hull of ``k`` vectors.
 
@@ -154,6 +192,17 @@ def min_norm_point_gram(gram, k, weights, max_iter):
     -------
     float : squared norm of the min-norm point.
     """
+    return min_norm_point_gram_warm(gram, k, weights, max_iter, np.zeros(k))
+
+
+@jit
+def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
+    """:func:`min_norm_point_gram` started from the weights ``init`` (k,).
+
+    The vectors with positive ``init`` form the first corral (a previous
+    solution over nearly the same vectors: a few iterations instead of one
+    per vector); all-zero ``init`` is the cold start from the shortest vector.
+    """
     for a in range(k):
         weights[a] = 0.0
     if k == 0:
@@ -168,10 +217,41 @@ def min_norm_point_gram(gram, k, weights, max_iter):
     corral = np.empty(k + 1, dtype=np.int64)
     lam = np.empty(k + 1)
     mu = np.empty(k + 1)
-    s = 1
-    corral[0] = first
-    lam[0] = 1.0
-    xx = gram[first, first]
+    s = 0
+    for a in range(k):
+        if init[a] > 0.0 and s < k:
+            corral[s] = a
+            lam[s] = init[a]
+            s += 1
+    # an affinely dependent warm corral loses its smallest weights first
+    while s > 0 and not _solve_affine(gram, corral, s, mu):
+        small = 0
+        for a in range(1, s):
+            if lam[a] < lam[small]:
+                small = a
+        corral[small] = corral[s - 1]
+        lam[small] = lam[s - 1]
+        s -= 1
+    if s > 0:
+        total = 0.0
+        for a in range(s):
+            total += lam[a]
+        for a in range(s):
+            lam[a] /= total
+        s = _minor_cycle(gram, corral, s, lam, mu, first, k)
+        total = 0.0
+        for a in range(s):
+            total += lam[a]
+        for a in range(s):
+            lam[a] /= total
+    if s == 0:
+        s = 1
+        corral[0] = first
+        lam[0] = 1.0
+    xx = 0.0
+    for a in range(s):
+        for b in range(s):
+            xx += lam[a] * lam[b] * gram[corral[a], corral[b]]
     for _ in range(max_iter):
         # x . p_j for every vector j
         best_j = -1
@@ -194,39 +274,7 @@ def min_norm_point_gram(gram, k, weights, max_iter):
         corral[s] = best_j
         lam[s] = 0.0
         s += 1
-        for _minor in range(k + 2):
-            if not _solve_affine(gram, corral, s, mu):
-                # affinely dependent corral: drop the newest vector
-                s -= 1
-                break
-            all_pos = True
-            for a in range(s):
-                if mu[a] <= 1e-15:
-                    all_pos = False
-            if all_pos:
-                for a in range(s):
-                    lam[a] = mu[a]
-                break
-            theta = 1.0
-            for a in range(s):
-                if mu[a] <= 1e-15:
-                    denom = lam[a] - mu[a]
-                    if denom > 0.0:
-                        theta = min(theta, lam[a] / denom)
-            for a in range(s):
-                lam[a] = theta * mu[a] + (1.0 - theta) * lam[a]
-            w = 0
-            for a in range(s):
-                if lam[a] > 1e-15:
-                    corral[w] = corral[a]
-                    lam[w] = lam[a]
-                    w += 1
-            s = w
-            if s == 0:
-                s = 1
-                corral[0] = first
-                lam[0] = 1.0
-                break
+        s = _minor_cycle(gram, corral, s, lam, mu, first, k)
         total = 0.0
         for a in range(s):
             total += lam[a]
