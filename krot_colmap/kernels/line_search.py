@@ -40,34 +40,7 @@ def max_along(u0, u1, z, w, n, norm, alpha):
     -------
     (f, slope) : floats; ``(inf, inf)`` when a depth is not positive.
     """
-    fmax = -np.inf
-    smax = 0.0
-    P = num_pieces(norm)
-    for i in range(n):
-        den = z[i] + alpha * w[i]
-        if den <= 0.0:
-            return np.inf, np.inf
-        v1 = u0[i, 0] + alpha * u1[i, 0]
-        v2 = u0[i, 1] + alpha * u1[i, 1]
-        if norm == 2:
-            nv = math.sqrt(v1 * v1 + v2 * v2)
-            val = nv / den
-            if nv > 0.0:
-                dnum = (v1 * u1[i, 0] + v2 * u1[i, 1]) / nv
-            else:
-                dnum = math.sqrt(u1[i, 0] ** 2 + u1[i, 1] ** 2)
-            slope = (dnum - val * w[i]) / den
-            if val > fmax or (val == fmax and slope > smax):
-                fmax = val
-                smax = slope
-        else:
-            for q in range(P):
-                s1, s2 = piece_signs(norm, q)
-                val = (s1 * v1 + s2 * v2) / den
-                slope = (s1 * u1[i, 0] + s2 * u1[i, 1] - val * w[i]) / den
-                if val > fmax or (val == fmax and slope > smax):
-                    fmax = val
-                    smax = slope
+    fmax, smax, _, _ = _max_piece(u0, u1, z, w, n, norm, alpha)
     return fmax, smax
 
 

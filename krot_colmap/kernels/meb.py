@@ -137,6 +137,26 @@ def meb_center_small(G, k, out):
 
 
 @jit
+def _normalise(lam, s):
+    """Scale ``lam[:s]`` to sum 1."""
+    total = 0.0
+    for a in range(s):
+        total += lam[a]
+    for a in range(s):
+        lam[a] /= total
+
+
+@jit
+def _quad(gram, corral, lam, s):
+    """``||sum_a lam_a p_corral[a]||^2`` from the Gram matrix."""
+    xx = 0.0
+    for a in range(s):
+        for b in range(s):
+            xx += lam[a] * lam[b] * gram[corral[a], corral[b]]
+    return xx
+
+
+@jit
 def _minor_cycle(gram, corral, s, lam, mu, first, k):
     """Wolfe's minor cycle: move to the affine min-norm point of the corral,
     dropping vectors whose weight would turn negative.  Returns the new size."""
@@ -233,25 +253,14 @@ def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
         lam[small] = lam[s - 1]
         s -= 1
     if s > 0:
-        total = 0.0
-        for a in range(s):
-            total += lam[a]
-        for a in range(s):
-            lam[a] /= total
+        _normalise(lam, s)
         s = _minor_cycle(gram, corral, s, lam, mu, first, k)
-        total = 0.0
-        for a in range(s):
-            total += lam[a]
-        for a in range(s):
-            lam[a] /= total
+        _normalise(lam, s)
     if s == 0:
         s = 1
         corral[0] = first
         lam[0] = 1.0
-    xx = 0.0
-    for a in range(s):
-        for b in range(s):
-            xx += lam[a] * lam[b] * gram[corral[a], corral[b]]
+    xx = _quad(gram, corral, lam, s)
     for _ in range(max_iter):
         # x . p_j for every vector j
         best_j = -1
@@ -275,16 +284,8 @@ def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
         lam[s] = 0.0
         s += 1
         s = _minor_cycle(gram, corral, s, lam, mu, first, k)
-        total = 0.0
-        for a in range(s):
-            total += lam[a]
-        for a in range(s):
-            lam[a] /= total
-        xx_new = 0.0
-        for a in range(s):
-            for b in range(s):
-                xx_new += lam[a] * lam[b] * gram[corral[a], corral[b]]
-        xx = max(xx_new, 0.0)
+        _normalise(lam, s)
+        xx = max(_quad(gram, corral, lam, s), 0.0)
     for a in range(s):
         weights[corral[a]] = lam[a]
     return xx
