@@ -718,14 +718,14 @@ def bench_compile(args, notes):
     cache.mkdir()
     out = {"model": _rel(model), "command": "python -m krot_colmap solve MODEL OUT -q"}
 
-    def run(tag, env_cache):
+    def run(tag, env_cache, extra=()):
         dest = tmp / f"out_{tag}"
         env = dict(os.environ)
         if env_cache is not None:
             env["NUMBA_CACHE_DIR"] = str(env_cache)
         tic = time.perf_counter()
         proc = subprocess.run(
-            [sys.executable, "-m", "krot_colmap", "solve", str(model), str(dest), "-q"],
+            [sys.executable, "-m", "krot_colmap", "solve", str(model), str(dest), "-q", *extra],
             cwd=ROOT, env=env, capture_output=True, text=True, timeout=1800,
         )  # fmt: skip
         wall = time.perf_counter() - tic
@@ -753,6 +753,9 @@ def bench_compile(args, notes):
         out["warm_wall_s"] = _median([w["wall_s"] for w in warm])
         out["warm_outside_solver_s"] = _median([w["outside_solver_s"] for w in warm])
         out["warm_solver_s"] = _median([w["solver_s"] for w in warm])
+        # the model and report.json alone: no HTML, open3d comparison or PLY
+        lean = [run(f"j{i}", cache if not args.quick else None, ("--json-only",)) for i in range(2 if args.quick else args.runs)]
+        out["warm_json_only_outside_solver_s"] = _median([w["outside_solver_s"] for w in lean])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out
@@ -946,6 +949,13 @@ def build_rows(res, args):
             f"(includes read {_fmt(_median([w.get('read_s') for w in cp['warm_runs']]), 's')} and init "
             f"{_fmt(_median([w.get('init_s') for w in cp['warm_runs']]), 's')})",
         ))  # fmt: skip
+        oj = cp.get("warm_json_only_outside_solver_s")
+        if oj is not None:
+            rows.append(_ratio_row(
+                "Warm CLI solve --json-only: time outside the solver", oj, _fmt(oj, "s"), None,
+                "(model and report.json only)", "< 1 s", _yes(oj < 1.0),
+                note="same runs without report.html, compare.ply and the open3d comparison",
+            ))  # fmt: skip
         if cp.get("cold"):
             c = cp["cold"]["wall_s"]
             rows.append(_ratio_row(

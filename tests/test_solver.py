@@ -89,3 +89,10 @@ def test_input_init_reaches_the_same_optimum():
     a, b = from_input.errors.max(), from_linear.errors.max()
     assert abs(a - b) <= 1e-3 * min(a, b)
     assert residuals(p, from_input.t, from_input.X).max() == pytest.approx(a)
+
+
+def test_lund_street_ill_conditioned_forward_motion_reaches_the_optimum():
+    # the hard case: at the old certificate tolerance (1e-4) the stationarity
+    # test passed 0.24 % above this scene's optimum (2.5963 px)
+    p, result = _solve(shared_model("lund-street/model"), "2")
+    _assert_within_0p1_percent(p, result, "2")
