@@ -213,10 +213,12 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
         quat = np.asarray(pose.rotation.quat, dtype=np.float64)
         if not np.all(np.isfinite(quat)):
             raise ModelError(f"image {image_id} ({image.name}) has a rotation that contains NaN or inf")
-        if abs(float(np.linalg.norm(quat)) - 1.0) > QUAT_NORM_TOL:
+        with np.errstate(over="ignore"):  # a huge corrupt quaternion: norm inf, refused below
+            qnorm = float(np.linalg.norm(quat))
+        if not abs(qnorm - 1.0) <= QUAT_NORM_TOL:
             raise ModelError(
                 f"image {image_id} ({image.name}) has a rotation that is not orthonormal "
-                f"(quaternion of norm {float(np.linalg.norm(quat)):.6g})"
+                f"(quaternion of norm {qnorm:.6g})"
             )
         R_all.append(pose.rotation.matrix())
         t_all.append(np.asarray(pose.translation, dtype=np.float64))
