@@ -232,14 +232,8 @@ def solve(
         stalled = not (f_new < f * (1.0 - opts.stall_rel))
         decrease = max(0.0, (f - f_new) / f) if f > 0.0 else 0.0
         f = f_new
-        if f <= opts.zero_px:
-            result.sweeps = sweep
-            result.history.append(f)
-            if progress:
-                progress(sweep, f)
-            break
-        if stalled:
-            certified = False
+        done = f <= opts.zero_px  # exact data: nothing left to certify
+        if stalled and not done:
             # epsilon schedule: wide bands give long steps; the certificate is
             # taken only at the narrowest band, cert_eps
             eps_j = max(opts.cert_eps, opts.joint_eps)
@@ -250,20 +244,15 @@ def solve(
                 f = float(err.max())
                 if mnorm <= opts.cert_tol or not moved:
                     if eps_j <= opts.cert_eps:
-                        certified = mnorm <= opts.cert_tol
+                        done = mnorm <= opts.cert_tol  # certified
                         break
                     eps_j = max(opts.cert_eps, eps_j / 4.0)
-            if certified:
-                result.sweeps = sweep
-                result.history.append(f)
-                if progress:
-                    progress(sweep, f)
-                break
         result.sweeps = sweep
         result.history.append(f)
         if progress:
             progress(sweep, f)
-    err = residuals(p, t, X, opts.norm)
+        if done:
+            break
     _, _, _, mnorm = joint.min_norm(t, X, err, opts.cert_eps)
     result.errors = err
     result.stationarity = float(mnorm)

@@ -149,7 +149,7 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     -------
     (alpha, f_alpha, evaluations)
     """
-    f0, s0 = max_along(u0, u1, z, w, n, norm, 0.0)
+    f0, s0, ia, qa = _max_piece(u0, u1, z, w, n, norm, 0.0)
     evals = 1
     if not (s0 < 0.0) or f0 <= 0.0:
         return 0.0, f0, evals
@@ -161,19 +161,19 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     if hi >= alpha_max:
         hi = 0.5 * alpha_max
     lo, flo = 0.0, f0
-    fhi, shi = max_along(u0, u1, z, w, n, norm, hi)
+    fhi, shi, ib, qb = _max_piece(u0, u1, z, w, n, norm, hi)
     evals += 1
     for _ in range(200):
         if shi >= 0.0:
             break
-        lo, flo = hi, fhi
+        lo, flo, ia, qa = hi, fhi, ib, qb
         if alpha_max == np.inf:
             hi = 2.0 * hi
         else:
             hi = lo + 0.5 * (alpha_max - lo)
         if hi == lo:
             break
-        fhi, shi = max_along(u0, u1, z, w, n, norm, hi)
+        fhi, shi, ib, qb = _max_piece(u0, u1, z, w, n, norm, hi)
         evals += 1
     if shi < 0.0:
         # slope never turned: the best is as far as we went
@@ -185,9 +185,8 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
         best_a, best_f = hi, fhi
     # the min of a max of smooth unimodal pieces: the crossing of the maximal
     # decreasing piece at lo with the maximal increasing piece at hi, or the
-    # minimum of one of them; each candidate costs one full evaluation
-    _, _, ia, qa = _max_piece(u0, u1, z, w, n, norm, lo)
-    _, _, ib, qb = _max_piece(u0, u1, z, w, n, norm, hi)
+    # minimum of one of them (the maximal pieces at lo and hi come from the
+    # bracketing); each candidate costs one full evaluation
     for _ in range(max_iter):
         if hi - lo <= rel_tol * hi or ia < 0 or ib < 0:
             break

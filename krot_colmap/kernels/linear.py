@@ -88,12 +88,12 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     Hkk_inv = np.empty((n_points, 3, 3))
     sk_all = np.empty((n_points, 3))
     # camera diagonal blocks and their part of s
+    BtB = np.empty((3, 3))
     for i in range(uv.shape[0]):
         j = obs_image[i]
         c = cam_index[j]
         if c < 0:
             continue
-        BtB = np.empty((3, 3))
         _obs_normal(focal, uv, i, j, weight[i], BtB)
         for a in range(3):
             for b in range(3):
@@ -106,7 +106,6 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         Hkk = np.zeros((3, 3))
         sk = np.zeros(3)
         Htk = np.zeros((n, 3, 3))  # block (t_j, X_k) of each observation
-        BtB = np.empty((3, 3))
         for r in range(n):
             i = pt_obs[lo + r]
             j = obs_image[i]

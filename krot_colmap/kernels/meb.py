@@ -157,11 +157,12 @@ def _quad(gram, corral, lam, s):
 
 
 @jit
-def _minor_cycle(gram, corral, s, lam, mu, first, k):
+def _minor_cycle(gram, corral, s, lam, mu, first, k, solved):
     """Wolfe's minor cycle: move to the affine min-norm point of the corral,
-    dropping vectors whose weight would turn negative.  Returns the new size."""
-    for _minor in range(k + 2):
-        if not _solve_affine(gram, corral, s, mu):
+    dropping vectors whose weight would turn negative.  Returns the new size.
+    ``solved``: ``mu`` already holds the corral's affine solution."""
+    for minor in range(k + 2):
+        if not (solved and minor == 0) and not _solve_affine(gram, corral, s, mu):
             # affinely dependent corral: drop the newest vector
             return s - 1
         all_pos = True
@@ -254,7 +255,7 @@ def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
         s -= 1
     if s > 0:
         _normalise(lam, s)
-        s = _minor_cycle(gram, corral, s, lam, mu, first, k)
+        s = _minor_cycle(gram, corral, s, lam, mu, first, k, True)
         _normalise(lam, s)
     if s == 0:
         s = 1
@@ -283,7 +284,7 @@ def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
         corral[s] = best_j
         lam[s] = 0.0
         s += 1
-        s = _minor_cycle(gram, corral, s, lam, mu, first, k)
+        s = _minor_cycle(gram, corral, s, lam, mu, first, k, False)
         _normalise(lam, s)
         xx = max(_quad(gram, corral, lam, s), 0.0)
     for a in range(s):
