@@ -54,7 +54,9 @@ class Page:
     stages : (name, error_stats dict) rows of the numbers table.
     errors : name -> (n_obs,) per-observation errors for the histogram.
     per_image : name -> ((n_images,) image_ids, (n_images,) max error).
-    history : max error at the start and after each sweep, or None.
+    history : max error at the start, after each global step and after each
+        sweep, or None.
+    global_steps : how many of ``history``'s entries after the start are global steps.
     optimum : (value, label) of the horizontal line on the convergence curve.
     views : top-down and side views, or None.
     comparisons : (name, :func:`krot_colmap.compare.compare` summary) rows.
@@ -69,6 +71,7 @@ class Page:
     errors: dict[str, np.ndarray] = field(default_factory=dict)
     per_image: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     history: list[float] | None = None
+    global_steps: int = 0
     optimum: tuple[float, str] | None = None
     views: Views | None = None
     comparisons: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
@@ -132,12 +135,18 @@ def per_image_png(per_image: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
     return _png(fig)
 
 
-def convergence_png(history: list[float], optimum: tuple[float, str] | None) -> str:
-    """Max error per sweep (log y), with the final value marked."""
+def convergence_png(
+    history: list[float], optimum: tuple[float, str] | None, global_steps: int = 0
+) -> str:
+    """Max error per step (log y), global steps then sweeps, with the final value marked."""
     fig = _figure()
     ax = fig.add_subplot()
     h = np.asarray(history, dtype=float)
-    ax.plot(np.arange(h.size), h, "o-", color=COLORS[1], ms=3, label="max error after sweep")
+    g = min(max(global_steps, 0), h.size - 1)
+    if g:
+        ax.plot(np.arange(g + 1), h[: g + 1], "s-", color=COLORS[0], ms=4,
+                label="max error after global step")  # fmt: skip
+    ax.plot(np.arange(g, h.size), h[g:], "o-", color=COLORS[1], ms=3, label="max error after sweep")
     if optimum is not None:
         value, label = optimum
         ax.axhline(value, color=COLORS[2], ls="--", lw=1.2, label=f"{label}: {value:.4f} px")
@@ -145,7 +154,7 @@ def convergence_png(history: list[float], optimum: tuple[float, str] | None) -> 
     fin = h[np.isfinite(h)]
     if fin.size and np.all(fin > 0) and fin.max() > 20 * fin.min():
         ax.set_yscale("log")
-    ax.set_xlabel("sweep (0 = start)")
+    ax.set_xlabel("step (0 = start)" if g else "sweep (0 = start)")
     ax.set_ylabel("max error [px]")
     ax.legend()
     return _png(fig)
@@ -296,7 +305,7 @@ def render(page: Page) -> str:
     if page.per_image:
         plots.append(("per-image", "Max error per image", per_image_png(page.per_image)))
     if page.history:
-        plots.append(("convergence", "Convergence", convergence_png(page.history, page.optimum)))
+        plots.append(("convergence", "Convergence", convergence_png(page.history, page.optimum, page.global_steps)))
     if page.views is not None:
         plots.append(("views", "Cameras and points after alignment", views_png(page.views)))
     for pid, caption, data in plots:

@@ -16,6 +16,50 @@ from .kernels.residuals import depths
 from .problem import Problem
 
 
+def weighted_linear_solve(
+    problem: Problem, weight: np.ndarray, fixed_image: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """One weighted linear least-squares solve, ``t[fixed_image] = 0``, mean depth 1.
+
+    Parameters
+    ----------
+    problem : the rotations and tracks.
+    weight : (n_obs,) float64 row weights of the linear equations.
+    fixed_image : the image whose translation fixes the gauge.
+
+    Returns
+    -------
+    t : (n_images, 3) float64.  X : (n_points, 3) float64.  Not finite where
+    the weighted system is singular.
+    """
+    p = problem
+    cam_index = np.full(p.n_images, -1, dtype=np.int64)
+    free = np.array([j for j in range(p.n_images) if j != fixed_image], dtype=np.int64)
+    cam_index[free] = np.arange(free.size)
+    S, rhs, Hkk_inv, sk = schur_system(
+        p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs,
+        weight, cam_index, free.size,
+    )  # fmt: skip
+    reg = 1e-12 * np.trace(S) / max(S.shape[0], 1)
+    S[np.diag_indices_from(S)] += reg
+    try:
+        z = np.linalg.solve(S, rhs)
+    except np.linalg.LinAlgError:
+        z = np.linalg.lstsq(S, rhs, rcond=None)[0]
+    t = np.zeros((p.n_images, 3))
+    t[free] = z.reshape(-1, 3)
+    X = np.zeros((p.n_points, 3))
+    back_substitute(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, weight, t, Hkk_inv, sk, X)
+    dep = np.empty(p.n_obs)
+    depths(p.R, p.obs_image, p.obs_point, t, X, dep)
+    total = dep.sum()
+    if np.isfinite(total) and total != 0.0:
+        s = p.n_obs / total
+        t *= s
+        X *= s
+    return t, X
+
+
 def linear_solve(
     problem: Problem, fixed_image: int = 0, reweight_iters: int = 2
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -26,37 +70,15 @@ def linear_solve(
     t : (n_images, 3) float64.  X : (n_points, 3) float64.
     """
     p = problem
-    cam_index = np.full(p.n_images, -1, dtype=np.int64)
-    free = np.array([j for j in range(p.n_images) if j != fixed_image], dtype=np.int64)
-    cam_index[free] = np.arange(free.size)
     weight = np.ones(p.n_obs)
-    t = np.zeros((p.n_images, 3))
-    X = np.zeros((p.n_points, 3))
     dep = np.empty(p.n_obs)
-    for _ in range(reweight_iters + 1):
-        S, rhs, Hkk_inv, sk = schur_system(
-            p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs,
-            weight, cam_index, free.size,
-        )  # fmt: skip
-        reg = 1e-12 * np.trace(S) / max(S.shape[0], 1)
-        S[np.diag_indices_from(S)] += reg
-        try:
-            z = np.linalg.solve(S, rhs)
-        except np.linalg.LinAlgError:
-            z = np.linalg.lstsq(S, rhs, rcond=None)[0]
-        t[:] = 0.0
-        t[free] = z.reshape(-1, 3)
-        back_substitute(
-            p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, weight, t, Hkk_inv, sk, X
-        )
-        depths(p.R, p.obs_image, p.obs_point, t, X, dep)
-        total = dep.sum()
-        if not np.isfinite(total) or total == 0.0:
+    for it in range(reweight_iters + 1):
+        t, X = weighted_linear_solve(p, weight, fixed_image)
+        if it == reweight_iters:
             break
-        s = p.n_obs / total
-        t *= s
-        X *= s
-        dep *= s
+        depths(p.R, p.obs_image, p.obs_point, t, X, dep)
+        if not np.all(np.isfinite(dep)):
+            break
         weight = 1.0 / np.maximum(np.abs(dep), 1e-3)
     return t, X
 

@@ -463,6 +463,7 @@ def solve_extras(
         per_image={"before (input)": (p.image_ids, per_image_stats(p, e_before)["max_px"]),
                    "after (solved)": (p.image_ids, per_image_stats(p, e_after)["max_px"])},  # fmt: skip
         history=report["solver"]["history"],
+        global_steps=report["solver"].get("global_steps", 0),
         optimum=(report["after"]["max_px"], "certified optimum" if certified else "final max (not certified)"),
         views=_views(cmp, original, ("original", "solved")) if cmp is not None else None,
         comparisons=comparisons,

@@ -33,6 +33,11 @@ class SolverOptions:
     extrapolate : after every sweep, an exact line search along the sweep's
         change of all variables (accelerates the creep of block coordinate
         descent).
+    global_steps : cap on global reweighted linear steps before the sweeps
+        (:mod:`krot_colmap.global_step`); they correct a start that is wrong at
+        large scale, which sweeps only creep out of; 0 for none.
+    global_gain : the global steps stop after one that lowers the max error by
+        less than this fraction.
     threads : numba threads, 0 for all cores.
     """
 
@@ -47,4 +52,6 @@ class SolverOptions:
     max_active: int = 400
     inexact: float = 0.1
     extrapolate: bool = True
+    global_steps: int = 8
+    global_gain: float = 0.02
     threads: int = 0

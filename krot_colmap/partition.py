@@ -167,6 +167,7 @@ def solve_by_part(plan: Plan, t0, X0, options, progress=None) -> SolveResult:
     return SolveResult(
         t=t, X=X, errors=residuals(p, t, X, options.norm), history=results[0].history,
         sweeps=max(r.sweeps for r in results), joint_steps=sum(r.joint_steps for r in results),
+        global_steps=sum(r.global_steps for r in results),
         certified=all(r.certified for r in results),
         stationarity=max(r.stationarity for r in results),
         time_s=sum(r.time_s for r in results), fdm_steps=sum(r.fdm_steps for r in results),

@@ -155,6 +155,7 @@ def solve_model(
         "solver": {
             "sweeps": result.sweeps,
             "joint_steps": result.joint_steps,
+            "global_steps": result.global_steps,
             "fdm_steps": result.fdm_steps,
             "time_s": result.time_s,
             "init_time_s": init_s,
@@ -214,7 +215,8 @@ def summary(report: dict[str, Any]) -> str:
     return (
         f"{c['images']} images, {c['points']} points, {c['observations']} observations"
         f" ({c['points_dropped']} points dropped)\n{table}\n"
-        f"{s['sweeps']} sweeps + {s['joint_steps']} joint steps in {s['time_s']:.2f} s"
+        f"{s['global_steps']} global steps + {s['sweeps']} sweeps + {s['joint_steps']} joint steps"
+        f" in {s['time_s']:.2f} s"
         f" (init {s['init_time_s']:.2f} s); {cert}"
         + _compare_line(report.get("compare"))
     )

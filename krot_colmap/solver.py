@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from .global_step import lawson_steps
 from .kernels.fdm import (
     FDM_EPS_MIN,
     FDM_EPS_START,
@@ -44,8 +45,8 @@ class SolveResult:
     t : (n_images, 3) translations of ``cam_from_world`` (solver frame).
     X : (n_points, 3) points (solver frame).
     errors : (n_obs,) final per-observation errors in pixels.
-    history : max error at the start and after each sweep.
-    sweeps, joint_steps : counts.
+    history : max error at the start, after each global step and after each sweep.
+    sweeps, joint_steps, global_steps : counts.
     certified : the certificate holds at ``cert_eps``.
     stationarity : norm of the min-norm point of the certificate.
     time_s : wall time of the solve.
@@ -58,6 +59,7 @@ class SolveResult:
     history: list[float] = field(default_factory=list)
     sweeps: int = 0
     joint_steps: int = 0
+    global_steps: int = 0
     certified: bool = False
     stationarity: float = float("inf")
     time_s: float = 0.0
@@ -198,6 +200,9 @@ def solve(
     t = np.ascontiguousarray(t0, dtype=np.float64).copy()
     X = np.ascontiguousarray(X0, dtype=np.float64).copy()
     _normalise_scale(p, t, X)
+    t, X, n_global, start_history = lawson_steps(
+        p, t, X, opts.norm, max_steps=opts.global_steps, min_gain=opts.global_gain
+    )
     fixed = 0  # gauge image of the joint steps; the sweeps resect every image
     joint = _Joint(p, norm, fixed, opts.max_active)
     f_pts = np.empty(p.n_points)
@@ -206,7 +211,7 @@ def solve(
     it_cam = np.empty(p.n_images, dtype=np.int64)
     err = residuals(p, t, X, opts.norm)
     f = float(err.max())
-    result = SolveResult(t=t, X=X, errors=err, history=[f])
+    result = SolveResult(t=t, X=X, errors=err, history=start_history, global_steps=n_global)
     decrease = 1.0  # relative decrease of the max error in the last sweep
     all_obs = np.arange(p.n_obs, dtype=np.int64)
     for sweep in range(1, opts.max_sweeps + 1):
