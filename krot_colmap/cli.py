@@ -298,10 +298,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"krot-colmap: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_FAILURE
     except Exception as exc:  # last resort: still one line, no traceback
+        if _caused_by_interrupt(exc):
+            # Ctrl-C inside a compiled kernel surfaces as a SystemError chained to it
+            print("krot-colmap: interrupted; nothing was written", file=sys.stderr)
+            return EXIT_INTERRUPTED
         print(f"krot-colmap: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     parser.error(f"unknown command {args.command}")
     return EXIT_USAGE
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """True if ``exc`` was raised while handling, or because of, a KeyboardInterrupt."""
+    seen = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
 
 
 def entrypoint() -> None:

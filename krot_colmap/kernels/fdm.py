@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from ._jit import jit
+from .kkt import kkt_polish
 from .line_search import line_search
 from .meb import meb_center
 from .residuals import num_pieces, piece_signs
@@ -26,6 +27,70 @@ FDM_TOL_CENTER = 1e-9
 FDM_MAX_ITER = 200
 LS_REL_TOL = 1e-10
 LS_MAX_ITER = 60
+POLISH = True
+POLISH_BAND = 1e-2
+
+
+@jit
+def _max_residual(A, b, c, d, n, x, norm):
+    """Max residual at ``x`` (``inf`` if a depth is not positive)."""
+    f = -np.inf
+    for i in range(n):
+        u0 = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
+        u1 = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
+        z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+        if z <= 0.0:
+            return np.inf
+        if norm == 2:
+            v = math.sqrt(u0 * u0 + u1 * u1) / z
+        elif norm == 1:
+            v = (abs(u0) + abs(u1)) / z
+        else:
+            v = max(abs(u0), abs(u1)) / z
+        f = max(f, v)
+    return f
+
+
+@jit
+def linear_start(A, b, c, d, n, x, norm):
+    """Replace ``x`` by the depth-weighted least-squares point if its max is lower.
+
+    Minimises ``sum_i ||A_i y + b_i||^2 / z_i(x)^2`` (the linear rows scaled to
+    pixels at the current depths): a 3x3 solve that lands near the optimum from
+    a poor start.  Returns the max residual at the (possibly new) ``x``.
+    """
+    N = np.zeros((3, 3))
+    r = np.zeros(3)
+    for i in range(n):
+        z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+        w = 1.0 / (z * z) if z > 0.0 else 0.0
+        for a in range(3):
+            r[a] -= w * (A[i, 0, a] * b[i, 0] + A[i, 1, a] * b[i, 1])
+            for e in range(3):
+                N[a, e] += w * (A[i, 0, a] * A[i, 0, e] + A[i, 1, a] * A[i, 1, e])
+    f = _max_residual(A, b, c, d, n, x, norm)
+    # Cramer's rule; a singular system keeps the start
+    c00 = N[1, 1] * N[2, 2] - N[1, 2] * N[2, 1]
+    c01 = N[1, 2] * N[2, 0] - N[1, 0] * N[2, 2]
+    c02 = N[1, 0] * N[2, 1] - N[1, 1] * N[2, 0]
+    det = N[0, 0] * c00 + N[0, 1] * c01 + N[0, 2] * c02
+    scale = abs(N[0, 0] * N[1, 1] * N[2, 2]) + 1e-300
+    if not abs(det) > 1e-12 * scale:
+        return f
+    y = np.empty(3)
+    y[0] = (r[0] * c00 + N[0, 1] * (r[2] * N[1, 2] - r[1] * N[2, 2])
+            + N[0, 2] * (r[1] * N[2, 1] - r[2] * N[1, 1])) / det  # fmt: skip
+    y[1] = (N[0, 0] * (r[1] * N[2, 2] - r[2] * N[1, 2]) + r[0] * c01
+            + N[0, 2] * (r[2] * N[1, 0] - r[1] * N[2, 0])) / det  # fmt: skip
+    y[2] = (N[0, 0] * (r[2] * N[1, 1] - r[1] * N[2, 1])
+            + N[0, 1] * (r[1] * N[2, 0] - r[2] * N[1, 0]) + r[0] * c02) / det  # fmt: skip
+    f_y = _max_residual(A, b, c, d, n, y, norm)
+    if f_y < f:
+        x[0] = y[0]
+        x[1] = y[1]
+        x[2] = y[2]
+        return f_y
+    return f
 
 
 @jit
@@ -58,6 +123,8 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
     xp2 = x.copy()  # two steps back
     eps = eps_start
     alpha_hint = 0.0
+    next_polish = 2  # FDM step count of the next scheduled KKT polish
+    polish_steps = 0
     f = 0.0
     steps = 0
     for _ in range(max_iter):
@@ -108,6 +175,14 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         if k == 0:
             break
         mn = meb_center(G, k, m)
+        if POLISH and (mn <= tol_center or steps == next_polish):
+            # the band's pieces hold the origin in their hull, or a scheduled
+            # try: solve the KKT system of the largest pieces
+            next_polish = 2 * max(steps, 1)
+            f_kkt, n_newton = kkt_polish(A, b, c, d, n, x, norm, f, max(eps, POLISH_BAND))
+            polish_steps += n_newton
+            if f_kkt == f_kkt:  # not nan: a verified optimum
+                return f_kkt, steps + polish_steps
         if mn <= tol_center:
             if eps <= eps_min:
                 break
@@ -165,4 +240,4 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         xp1[0] = x[0]
         xp1[1] = x[1]
         xp1[2] = x[2]
-    return f, steps
+    return f, steps + polish_steps

@@ -12,7 +12,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import jit, pjit
-from .fdm import fdm_solve
+from .fdm import fdm_solve, linear_start
 
 
 @jit
@@ -111,6 +111,7 @@ def intersect_points(
         d = np.empty(n)
         _fill_point_problem(R, focal, uv, obs_image, t, pt_obs[lo : lo + n], A, b, c, d)
         x = X[k].copy()
+        linear_start(A, b, c, d, n, x, norm)
         f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
         if np.isfinite(f):
             X[k, 0] = x[0]

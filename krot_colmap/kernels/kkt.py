@@ -1,0 +1,245 @@
+"""Active-set Newton polish of one 3-variable sub-problem (after FDM).
+
+FDM is a first-order method: near the optimum it zigzags between the active
+pieces and needs tens of steps to pin the optimum down to ``eps_min``.  Once it
+has found the active pieces (their MEB centre is the origin), the optimum is
+the solution of the KKT system of those pieces,
+
+    sum_k lam_k grad r_k(x) = 0,   r_k(x) = gamma,   sum_k lam_k = 1,
+
+``4 + m`` equations in ``(x, gamma, lam)`` for ``m <= 4`` pieces, which Newton's
+method solves in a few steps.  The result is accepted only if every multiplier
+is non-negative, every other piece lies below ``gamma`` and the max did not
+rise: then ``x`` is a KKT point of the max of pseudo-convex pieces, hence its
+global minimum.  Otherwise the caller goes on with FDM.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import jit
+from .residuals import num_pieces, piece_signs
+
+MAX_ACTIVE = 4
+NEWTON_MAX_ITER = 12
+
+
+@jit
+def _piece(A, b, c, d, x, norm, i, q, g, H):
+    """Value of piece ``(i, q)`` at ``x``; its gradient ``g`` (3,) and Hessian ``H`` (3, 3).
+
+    ``r = n(u) / z`` with ``u = A_i x + b_i``, ``z = c_i . x + d_i``:
+    ``grad r = (A^T s - r c) / z`` and
+    ``hess r = hess n / z - (grad r c^T + c grad r^T) / z``, where
+    ``hess n = A^T (I - s s^T) A / ||u||`` for the 2-norm and 0 for the
+    linear pieces of the 1- and max-norms.  Returns ``-inf`` where the piece is
+    not smooth (``u = 0``) and ``inf`` behind the camera.
+    """
+    u0 = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
+    u1 = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
+    z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+    if z <= 0.0:
+        return np.inf
+    if norm == 2:
+        nu = math.sqrt(u0 * u0 + u1 * u1)
+        if nu == 0.0:
+            return -np.inf
+        s1 = u0 / nu
+        s2 = u1 / nu
+    else:
+        s1, s2 = piece_signs(norm, q)
+        nu = s1 * u0 + s2 * u1
+    r = nu / z
+    for a in range(3):
+        g[a] = (s1 * A[i, 0, a] + s2 * A[i, 1, a] - r * c[i, a]) / z
+    for a in range(3):
+        for e in range(3):
+            H[a, e] = -(g[a] * c[i, e] + c[i, a] * g[e]) / z
+    if norm == 2:
+        # A^T (I - s s^T) A = w w^T with w = A^T (-s2, s1) (the 2x2 projector's rank 1)
+        for a in range(3):
+            wa = -s2 * A[i, 0, a] + s1 * A[i, 1, a]
+            for e in range(3):
+                we = -s2 * A[i, 0, e] + s1 * A[i, 1, e]
+                H[a, e] += wa * we / (nu * z)
+    return r
+
+
+@jit
+def _solve_small(M, v, N):
+    """Solve ``M[:N, :N] y = v[:N]`` in place (``v`` becomes ``y``); False if singular."""
+    for col in range(N):
+        piv = col
+        big = abs(M[col, col])
+        for row in range(col + 1, N):
+            if abs(M[row, col]) > big:
+                big = abs(M[row, col])
+                piv = row
+        if not big > 1e-300:
+            return False
+        if piv != col:
+            for e in range(N):
+                tmp = M[col, e]
+                M[col, e] = M[piv, e]
+                M[piv, e] = tmp
+            tmp = v[col]
+            v[col] = v[piv]
+            v[piv] = tmp
+        for row in range(col + 1, N):
+            fac = M[row, col] / M[col, col]
+            if fac != 0.0:
+                for e in range(col, N):
+                    M[row, e] -= fac * M[col, e]
+                v[row] -= fac * v[col]
+    for col in range(N - 1, -1, -1):
+        s = v[col]
+        for e in range(col + 1, N):
+            s -= M[col, e] * v[e]
+        v[col] = s / M[col, col]
+    return True
+
+
+@jit
+def _max_all(A, b, c, d, n, x, norm, g, H):
+    """Max over every piece at ``x`` and the piece attaining it (index ``i * P + q``)."""
+    P = num_pieces(norm)
+    best = -np.inf
+    arg = -1
+    for i in range(n):
+        for q in range(P):
+            v = _piece(A, b, c, d, x, norm, i, q, g, H)
+            if v > best:
+                best = v
+                arg = i * P + q
+    return best, arg
+
+
+@jit
+def kkt_polish(A, b, c, d, n, x, norm, f, band):
+    """Newton on the KKT system of the pieces within ``band`` of the max.
+
+    Parameters
+    ----------
+    A : (>= n, 2, 3), b : (>= n, 2), c : (>= n, 3), d : (>= n,) float64: the
+        sub-problem (as in :func:`krot_colmap.kernels.fdm.fdm_solve`).
+    n : int number of residuals.
+    x : (3,) float64 current point with max ``f``; overwritten on success only.
+    norm : int norm code.
+    f : float, the max at ``x``.
+    band : float, pieces with value >= ``f * (1 - band)`` start as the active set.
+
+    Returns
+    -------
+    (f_new, newton_steps) : the verified max at the new ``x``, or ``nan`` when
+    the polish failed (``x`` unchanged), and the Newton steps taken.
+    """
+    P = num_pieces(norm)
+    g = np.empty(3)
+    H = np.empty((3, 3))
+    # active set: the (at most MAX_ACTIVE) largest pieces within the band
+    act = np.full(MAX_ACTIVE, -1, dtype=np.int64)
+    val = np.full(MAX_ACTIVE, -np.inf)
+    thresh = f * (1.0 - band)
+    for i in range(n):
+        for q in range(P):
+            v = _piece(A, b, c, d, x, norm, i, q, g, H)
+            if v < thresh or v <= val[MAX_ACTIVE - 1]:
+                continue
+            pos = MAX_ACTIVE - 1
+            while pos > 0 and val[pos - 1] < v:
+                act[pos] = act[pos - 1]
+                val[pos] = val[pos - 1]
+                pos -= 1
+            act[pos] = i * P + q
+            val[pos] = v
+    m = 0
+    while m < MAX_ACTIVE and act[m] >= 0:
+        m += 1
+    if m < 2:
+        return np.nan, 0
+    xn = x.copy()
+    gam = val[0]
+    lam = np.full(MAX_ACTIVE, 1.0 / m)
+    G = np.empty((MAX_ACTIVE, 3))
+    r = np.empty(MAX_ACTIVE)
+    M = np.empty((4 + MAX_ACTIVE, 4 + MAX_ACTIVE))
+    v = np.empty(4 + MAX_ACTIVE)
+    steps = 0
+    while steps < NEWTON_MAX_ITER:
+        N = 4 + m
+        for e in range(N):
+            for e2 in range(N):
+                M[e, e2] = 0.0
+        for e in range(3):
+            v[e] = 0.0
+        for k in range(m):
+            rk = _piece(A, b, c, d, xn, norm, act[k] // P, act[k] % P, g, H)
+            if not (rk > -np.inf and rk < np.inf):
+                return np.nan, steps
+            r[k] = rk
+            for a in range(3):
+                G[k, a] = g[a]
+                v[a] -= lam[k] * g[a]
+                for e in range(3):
+                    M[a, e] += lam[k] * H[a, e]
+        for k in range(m):
+            for a in range(3):
+                M[a, 4 + k] = G[k, a]
+                M[4 + k, a] = G[k, a]
+            M[4 + k, 3] = -1.0
+            v[4 + k] = gam - r[k]
+        # row 3: sum of multiplier changes keeps sum(lam) = 1
+        s = 0.0
+        for k in range(m):
+            M[3, 4 + k] = 1.0
+            s += lam[k]
+        v[3] = 1.0 - s
+        if not _solve_small(M, v, N):
+            return np.nan, steps
+        step = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        for a in range(3):
+            xn[a] += v[a]
+        gam += v[3]
+        for k in range(m):
+            lam[k] += v[4 + k]
+        steps += 1
+        scale = 1.0 + math.sqrt(xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2])
+        if step > 1e-12 * scale:
+            continue
+        # converged on this active set: multipliers must be non-negative
+        worst = 0
+        for k in range(1, m):
+            if lam[k] < lam[worst]:
+                worst = k
+        if lam[worst] < -1e-12:
+            if m <= 2:
+                return np.nan, steps
+            for k in range(worst, m - 1):
+                act[k] = act[k + 1]
+                lam[k] = lam[k + 1]
+            m -= 1
+            s = 0.0
+            for k in range(m):
+                s += lam[k]
+            for k in range(m):
+                lam[k] /= s
+            continue
+        # every other piece must lie below gamma
+        f_new, arg = _max_all(A, b, c, d, n, xn, norm, g, H)
+        if not f_new > gam * (1.0 + 1e-12):
+            if not f_new <= f:
+                # no lower than the start: the start was the optimum to rounding
+                return (f, steps) if f_new <= f * (1.0 + 1e-12) else (np.nan, steps)
+            x[0] = xn[0]
+            x[1] = xn[1]
+            x[2] = xn[2]
+            return f_new, steps
+        if m == MAX_ACTIVE:
+            return np.nan, steps
+        act[m] = arg
+        lam[m] = 0.0
+        m += 1
+    return np.nan, steps
