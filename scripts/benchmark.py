@@ -143,7 +143,7 @@ def _errors(problem, t, X):
     }
 
 
-def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None):
+def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **solver_kw):
     """Run ``solve`` with a per-sweep clock; stop at ``time_cap`` seconds.
 
     Returns a dict: total time, time to ``target`` (first sweep whose max is
@@ -163,7 +163,7 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None):
         if now > time_cap:
             raise _Cap
 
-    opts = SolverOptions(norm="2", max_sweeps=max_sweeps, threads=threads)
+    opts = SolverOptions(norm="2", max_sweeps=max_sweeps, threads=threads, **solver_kw)
     capped = False
     res = None
     try:
@@ -535,6 +535,12 @@ def bench_tower(init_path: Path, model_path: Path, args, out_dir: Path, notes: l
             "time_per_sweep_s": _median([r["time_per_sweep_s"] for r in runs]),
             "detail": runs,
         }
+    # the same start without the global steps: resection-intersection sweeps alone
+    r = timed_solve(p, t0, X0, n_all, cap, args.max_sweeps, target, global_steps=0)
+    out["paper_init_sweeps_only"] = {
+        "threads": n_all, "runs": 1, "time_to_target_s": r.get("time_to_target_s"),
+        "reached": bool(r.get("reached")), "time_s": r["time_s"], "detail": [r],
+    }  # fmt: skip
     # default initialisation (init time separately)
     init_times = []
     for _ in range(args.runs):
@@ -838,7 +844,8 @@ def build_rows(res, args):
             rows.append(_ratio_row(
                 f"Threads: {n_all} vs 1 on the Tower solve", ratio, _fmt(ratio, "x"), None,
                 f"1 thread: {_fmt(one['time_per_sweep_s'], 's')}/sweep", ">= 1.7x", _yes(ratio >= 1.7),
-                ratio=ratio, note=f"basis: {basis}; {n_all} threads {_fmt(ours['time_per_sweep_s'], 's')}/sweep; "
+                ratio=ratio, note=f"basis: {basis}; {n_all} threads {_fmt(ours['time_per_sweep_s'], 's')}/sweep "
+                f"(per sweep {_fmt(one['time_per_sweep_s'] / ours['time_per_sweep_s'], 'x')}); "
                 f"CPU/wall {_fmt(ours['detail'][0].get('cpu_per_wall'))} vs {_fmt(one['detail'][0].get('cpu_per_wall'))}; "
                 f"load average during the run {res['meta'].get('loads', {}).get('tower', 'n/a')}",
             ))  # fmt: skip
@@ -849,6 +856,17 @@ def build_rows(res, args):
                 ratio=PAPER_TOWER_SEQ_S / one["time_to_target_s"] if one["reached"] else None,
                 ratio_txt=None if one["reached"] else f"< {_fmt(PAPER_TOWER_SEQ_S / one['time_s'], 'x')}",
                 note=f"{one['runs']} run(s)",
+            ))  # fmt: skip
+        so = tw.get("paper_init_sweeps_only")
+        if so is not None:
+            rows.append(_ratio_row(
+                f"Tower from paper_init, sweeps only (no global steps, {so['threads']} threads)", so["time_to_target_s"],
+                _fmt(so["time_to_target_s"], "s") if so["reached"] else f"not reached in {_fmt(so['time_s'], 's')}",
+                PAPER_TOWER_SEQ_S, "paper 387 s (seq.)", "—", "—",
+                ratio=PAPER_TOWER_SEQ_S / so["time_to_target_s"] if so["reached"] else None,
+                ratio_txt=None if so["reached"] else f"< {_fmt(PAPER_TOWER_SEQ_S / so['time_s'], 'x')}",
+                note="single run; resection-intersection + FDM alone (global_steps=0): the block coordinate "
+                f"descent creep; final max {_fmt(so['detail'][0].get('max_px'), 'px')}",
             ))  # fmt: skip
         di = tw["default_init"]
         d0 = di["detail"][0]
