@@ -69,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     s.add_argument("--threads", type=int, default=0, help="solver threads (0: all cores)")
     s.add_argument("--max-sweeps", type=int, default=500, help="cap on resection-intersection sweeps")
+    s.add_argument(
+        "--global-steps", type=int, default=8, metavar="N",
+        help="cap on global reweighted linear steps before the sweeps, which correct a start that is "
+        "wrong at large scale (0: resection-intersection sweeps only)",
+    )  # fmt: skip
     s.add_argument("--text", action="store_true", help="write a text model instead of binary")
     s.add_argument("--overwrite", action="store_true", help="replace a non-empty OUTPUT_DIR")
     s.add_argument("--no-align", action="store_true", help="do not align the result to the input's camera centres")
@@ -204,12 +209,16 @@ def _run_solve(args: argparse.Namespace) -> int:
         raise ValueError("--threads must be >= 0")
     if args.max_sweeps < 1:
         raise ValueError("--max-sweeps must be >= 1")
+    if args.global_steps < 0:
+        raise ValueError("--global-steps must be >= 0")
     if args.num_overlays < 0:
         raise ValueError("--num-overlays must be >= 0")
     if args.json_only and (args.images or args.bundle_adjust):
         raise ValueError("--json-only cannot be combined with --images or --bundle-adjust")
     opts = SolveModelOptions(
-        solver=SolverOptions(norm=args.norm, threads=args.threads, max_sweeps=args.max_sweeps),
+        solver=SolverOptions(
+            norm=args.norm, threads=args.threads, max_sweeps=args.max_sweeps, global_steps=args.global_steps
+        ),
         init=args.init,
         align=not args.no_align,
         text=args.text,

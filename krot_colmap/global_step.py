@@ -93,8 +93,11 @@ def lawson_steps(
         )  # fmt: skip
         if not (alpha > 0.0 and np.isfinite(f_new) and f_new < f):
             break
-        t, X = _to_linear_gauge(p, t + alpha * dt, X + alpha * dX, fixed_image)
-        reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, code, err)
+        t_new, X_new = _to_linear_gauge(p, t + alpha * dt, X + alpha * dX, fixed_image)
+        reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t_new, X_new, code, err)
+        if not float(err.max()) < f:  # a gain lost to rounding in the gauge change
+            break
+        t, X = t_new, X_new
         f_old, f = f, float(err.max())
         history.append(f)
         steps += 1

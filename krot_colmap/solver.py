@@ -27,8 +27,8 @@ from .kernels.fdm import (
     LS_MAX_ITER,
     LS_REL_TOL,
 )
-from .kernels.joint import active_gradients, joint_line_search, joint_min_norm
-from .kernels.residuals import NORM_CODES, depths, reprojection_errors
+from .kernels.joint import active_gradients, joint_line_search, joint_min_norm, moved_observations
+from .kernels.residuals import NORM_CODES, depths, reprojection_errors, reprojection_errors_at
 from .kernels.subproblems import intersect_points, resect_translations
 from .options import SolverOptions
 from .problem import Problem
@@ -145,7 +145,10 @@ class _Joint:
         return obs, grad, weights, mnorm
 
     def step(self, t, X, err, eps, tol):
-        """One joint step in place unless certified; returns (min-norm residual, moved?)."""
+        """One joint step in place unless certified; returns (min-norm residual, moved?).
+
+        ``err`` is updated in place at the observations the step moves.
+        """
         p = self.p
         obs, grad, weights, mnorm = self.min_norm(t, X, err, eps)
         if obs.size == 0 or mnorm <= tol:
@@ -155,9 +158,11 @@ class _Joint:
         wg = grad * (weights / mnorm)[:, None]
         np.add.at(dt, p.obs_image[obs], wg[:, :3])
         np.add.at(dX, p.obs_point[obs], wg[:, 3:])
-        moving_img = np.any(dt != 0.0, axis=1)
-        moving_pt = np.any(dX != 0.0, axis=1)
-        moved = np.flatnonzero(moving_img[p.obs_image] | moving_pt[p.obs_point]).astype(np.int64)
+        images = np.unique(p.obs_image[obs])
+        images = images[images != self.fixed]  # the gauge image does not move
+        moved = moved_observations(
+            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, np.unique(p.obs_point[obs])
+        )  # fmt: skip
         alpha, f_new = joint_line_search(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
             LS_REL_TOL, LS_MAX_ITER,
@@ -167,6 +172,9 @@ class _Joint:
         f_old = float(err.max())
         t += alpha * dt
         X += alpha * dX
+        reprojection_errors_at(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
+        )  # fmt: skip
         return mnorm, f_new < f_old
 
 
@@ -243,9 +251,8 @@ def solve(
             # taken only at the narrowest band, cert_eps
             eps_j = max(opts.cert_eps, opts.joint_eps)
             for _ in range(opts.joint_steps):
-                mnorm, moved = joint.step(t, X, err, eps_j, opts.cert_tol)
+                mnorm, moved = joint.step(t, X, err, eps_j, opts.cert_tol)  # updates err
                 result.joint_steps += 1
-                err = residuals(p, t, X, opts.norm)
                 f = float(err.max())
                 if mnorm <= opts.cert_tol or not moved:
                     if eps_j <= opts.cert_eps:

@@ -94,6 +94,20 @@ def test_text_output_and_input_init(tmp_path):
     assert report["options"]["init"] == "input"
 
 
+def test_global_steps_option_reaches_the_solver(tmp_path):
+    counts = {}
+    for n in ("0", "8"):
+        out = tmp_path / f"g{n}"
+        assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "--init", "input", "--json-only",
+                     "--global-steps", n, "-q"]) == 0  # fmt: skip
+        report = json.loads((out / "report.json").read_text())
+        assert report["options"]["solver"]["global_steps"] == int(n)
+        counts[n] = report["solver"]["global_steps"]
+        assert report["solver"]["certified"] is True
+    assert counts["0"] == 0
+    assert 0 <= counts["8"] <= 8
+
+
 def test_json_only_writes_the_model_and_report_json_alone(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "--json-only", "-q"]) == 0
@@ -128,6 +142,7 @@ def test_refuses_non_empty_output_and_overwrites_on_request(tmp_path, capsys):
         (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(SAMPLES / "crane-mast")], "is the input"),
         (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(SAMPLES)], "contains the input"),
         (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--norm", "3"], "invalid choice"),
+        (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--global-steps", "-1"], ">= 0"),
     ],
 )
 def test_bad_usage_is_one_line_exit_2(tmp_path, make_args, needle):
@@ -159,5 +174,5 @@ def test_help_lists_options():
     proc = subprocess.run(
         [sys.executable, "-m", "krot_colmap", "solve", "--help"], capture_output=True, text=True, check=True
     )
-    for flag in ("--norm", "--init", "--threads", "--text", "--overwrite", "--no-align"):
+    for flag in ("--norm", "--init", "--threads", "--text", "--overwrite", "--no-align", "--global-steps"):
         assert flag in proc.stdout

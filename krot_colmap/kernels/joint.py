@@ -135,6 +135,37 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
 
 
 @jit
+def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points):
+    """Sorted observations of the given images and points, without repeats.
+
+    Parameters
+    ----------
+    cam_ptr, cam_obs : CSR of observations by image.  pt_ptr, pt_obs : by point.
+    images : (a,) int64 image indices.  points : (b,) int64 point indices.
+
+    Returns
+    -------
+    (m,) int64 observation indices (what a step moving those variables changes).
+    """
+    total = 0
+    for r in range(images.shape[0]):
+        total += cam_ptr[images[r] + 1] - cam_ptr[images[r]]
+    for r in range(points.shape[0]):
+        total += pt_ptr[points[r] + 1] - pt_ptr[points[r]]
+    out = np.empty(total, dtype=np.int64)
+    pos = 0
+    for r in range(images.shape[0]):
+        for e in range(cam_ptr[images[r]], cam_ptr[images[r] + 1]):
+            out[pos] = cam_obs[e]
+            pos += 1
+    for r in range(points.shape[0]):
+        for e in range(pt_ptr[points[r]], pt_ptr[points[r] + 1]):
+            out[pos] = pt_obs[e]
+            pos += 1
+    return np.unique(out)
+
+
+@jit
 def joint_line_search(R, focal, uv, obs_image, obs_point, t, X, dt, dX, moved, norm,
                       rel_tol, max_iter):  # fmt: skip
     """Exact step along ``(dt, dX)`` over the observations it moves.

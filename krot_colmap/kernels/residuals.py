@@ -80,6 +80,30 @@ def project_numerator(R, focal, uv, X, t):
     return u1, u2, a2
 
 
+@jit
+def _error(R, focal, uv, obs_image, obs_point, t, X, norm, i):
+    """Error of observation ``i`` in pixels, ``inf`` where its depth is not positive."""
+    j = obs_image[i]
+    u1, u2, a3 = project_numerator(R[j], focal[j], uv[i], X[obs_point[i]], t[j])
+    if a3 > 0.0:
+        return norm_value(u1, u2, norm) / a3
+    return np.inf
+
+
+@jit
+def reprojection_errors_at(R, focal, uv, obs_image, obs_point, t, X, norm, idx, out):
+    """Update ``out[idx]`` with the errors of observations ``idx`` (others untouched).
+
+    Parameters
+    ----------
+    R, focal, uv, obs_image, obs_point, t, X, norm : as in :func:`reprojection_errors`.
+    idx : (m,) int64 observation indices.
+    out : (n_obs,) float64, written at ``idx``.
+    """
+    for r in range(idx.shape[0]):
+        out[idx[r]] = _error(R, focal, uv, obs_image, obs_point, t, X, norm, idx[r])
+
+
 @pjit
 def reprojection_errors(R, focal, uv, obs_image, obs_point, t, X, norm, out):
     """Per-observation error in pixels; ``inf`` where the depth is not positive.
@@ -94,12 +118,7 @@ def reprojection_errors(R, focal, uv, obs_image, obs_point, t, X, norm, out):
     out : (n_obs,) float64, written.
     """
     for i in prange(uv.shape[0]):
-        j = obs_image[i]
-        u1, u2, a3 = project_numerator(R[j], focal[j], uv[i], X[obs_point[i]], t[j])
-        if a3 > 0.0:
-            out[i] = norm_value(u1, u2, norm) / a3
-        else:
-            out[i] = np.inf
+        out[i] = _error(R, focal, uv, obs_image, obs_point, t, X, norm, i)
 
 
 @pjit

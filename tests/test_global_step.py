@@ -1,0 +1,99 @@
+"""Global reweighted linear (Lawson) steps: monotone, gauge-safe, and they undo a bent start.
+
+Errors are checked with the slow numpy twin in ``tests/naive.py``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import naive  # noqa: E402
+from test_kernels import random_scene  # noqa: E402
+
+from krot_colmap.global_step import _to_linear_gauge, lawson_steps  # noqa: E402
+from krot_colmap.init import linear_solve, weighted_linear_solve  # noqa: E402
+from krot_colmap.options import SolverOptions  # noqa: E402
+from krot_colmap.problem import build_problem  # noqa: E402
+from krot_colmap.solver import solve  # noqa: E402
+
+
+def _scene(seed, noise_px=1.0, n_im=10, n_pt=150):
+    rng = np.random.default_rng(seed)
+    R, focal, uv, oi, op, t, X, C = random_scene(rng, n_im, n_pt, noise_px=noise_px)
+    problem = build_problem(R, focal, uv, oi, op, np.arange(n_im) + 1, np.arange(n_pt) + 100)
+    return problem, t, X, rng
+
+
+def _max_err(p, t, X, norm=2):
+    return naive.reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, norm).max()
+
+
+def _bent_start(p, t, X, rng, amount=0.15):
+    """The true solution bent at large scale: a smooth warp of the points, cameras moved too."""
+    Xb = X + amount * np.sin(X[:, [1, 2, 0]]) * np.array([1.0, -0.7, 0.5])
+    tb = t + amount * rng.standard_normal(t.shape)
+    return tb, Xb
+
+
+def test_gauge_change_keeps_every_error():
+    p, t, X, rng = _scene(1)
+    t2, X2 = _to_linear_gauge(p, t * 3.0, X * 3.0 + 0.0, 0)
+    e1 = naive.reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, 2)
+    e2 = naive.reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t2, X2, 2)
+    np.testing.assert_allclose(e2, e1, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(t2[0], 0.0, atol=1e-12)
+
+
+def test_unit_weights_are_the_plain_linear_solve():
+    p, *_ = _scene(2)
+    t1, X1 = weighted_linear_solve(p, np.ones(p.n_obs))
+    t2, X2 = linear_solve(p, reweight_iters=0)
+    np.testing.assert_allclose(t1, t2, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(X1, X2, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("norm", ["2", "1", "inf"])
+def test_steps_never_raise_the_max_and_undo_a_bent_start(norm):
+    code = {"2": 2, "1": 1, "inf": 0}[norm]
+    p, t, X, rng = _scene(3)
+    tb, Xb = _bent_start(p, t, X, rng)
+    assert np.all(naive.reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, tb, Xb, code) < np.inf)
+    f0 = _max_err(p, tb, Xb, code)
+    t1, X1, steps, history = lawson_steps(p, tb, Xb, norm)
+    f1 = _max_err(p, t1, X1, code)
+    assert history[0] == pytest.approx(f0, rel=1e-12)
+    assert history[-1] == pytest.approx(f1, rel=1e-9)
+    assert len(history) == steps + 1
+    assert all(b < a for a, b in zip(history, history[1:], strict=False))
+    assert steps >= 1
+    # the start is off by a large-scale bend; the global steps land near the noise level
+    f_true = _max_err(p, t, X, code)
+    assert f1 < 0.5 * f0, (f0, f1)
+    assert f1 < 3.0 * f_true, (f1, f_true)
+
+
+def test_zero_steps_and_exact_start_change_nothing():
+    p, t, X, rng = _scene(4, noise_px=0.0)
+    t1, X1, steps, history = lawson_steps(p, t, X, "2", max_steps=0)
+    assert steps == 0 and t1 is t and X1 is X
+    # exact data: a zero max has nothing to improve
+    t2, X2, steps, _ = lawson_steps(p, *linear_solve(p), "2")
+    assert steps <= 1 and _max_err(p, t2, X2) < 1e-6
+
+
+def test_solve_with_and_without_global_steps_reach_the_same_optimum():
+    p, t, X, rng = _scene(5)
+    tb, Xb = _bent_start(p, t, X, rng)
+    a = solve(p, tb, Xb, SolverOptions(global_steps=8))
+    b = solve(p, tb, Xb, SolverOptions(global_steps=0))
+    assert a.certified and b.certified
+    fa, fb = float(a.errors.max()), float(b.errors.max())
+    assert fa == pytest.approx(fb, rel=2e-3)
+    assert a.global_steps >= 1 and b.global_steps == 0
+    assert a.history[: a.global_steps + 1] == sorted(a.history[: a.global_steps + 1], reverse=True)
