@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from ._jit import jit
+from .wolfe import min_norm_point_chol
 
 
 @jit
@@ -137,70 +138,11 @@ def meb_center_small(G, k, out):
 
 
 @jit
-def _normalise(lam, s):
-    """Scale ``lam[:s]`` to sum 1."""
-    total = 0.0
-    for a in range(s):
-        total += lam[a]
-    for a in range(s):
-        lam[a] /= total
-
-
-@jit
-def _quad(gram, corral, lam, s):
-    """``||sum_a lam_a p_corral[a]||^2`` from the Gram matrix."""
-    xx = 0.0
-    for a in range(s):
-        for b in range(s):
-            xx += lam[a] * lam[b] * gram[corral[a], corral[b]]
-    return xx
-
-
-@jit
-def _minor_cycle(gram, corral, s, lam, mu, first, k, solved):
-    """Wolfe's minor cycle: move to the affine min-norm point of the corral,
-    dropping vectors whose weight would turn negative.  Returns the new size.
-    ``solved``: ``mu`` already holds the corral's affine solution."""
-    for minor in range(k + 2):
-        if not (solved and minor == 0) and not _solve_affine(gram, corral, s, mu):
-            # affinely dependent corral: drop the newest vector
-            return s - 1
-        all_pos = True
-        for a in range(s):
-            if mu[a] <= 1e-15:
-                all_pos = False
-        if all_pos:
-            for a in range(s):
-                lam[a] = mu[a]
-            return s
-        theta = 1.0
-        for a in range(s):
-            if mu[a] <= 1e-15:
-                denom = lam[a] - mu[a]
-                if denom > 0.0:
-                    theta = min(theta, lam[a] / denom)
-        for a in range(s):
-            lam[a] = theta * mu[a] + (1.0 - theta) * lam[a]
-        w = 0
-        for a in range(s):
-            if lam[a] > 1e-15:
-                corral[w] = corral[a]
-                lam[w] = lam[a]
-                w += 1
-        s = w
-        if s == 0:
-            corral[0] = first
-            lam[0] = 1.0
-            return 1
-    return s
-
-
-@jit
 def min_norm_point_gram(gram, k, weights, max_iter):
     """Wolfe's min-norm-point algorithm on the convex hull of ``k`` vectors.
 
     Works on the Gram matrix alone, so the vectors may live in any dimension
-    and be stored sparsely.
+    and be stored sparsely (:func:`krot_colmap.kernels.wolfe.min_norm_point_chol`).
 
     Parameters
     ----------
@@ -213,7 +155,7 @@ def min_norm_point_gram(gram, k, weights, max_iter):
     -------
     float : squared norm of the min-norm point.
     """
-    return min_norm_point_gram_warm(gram, k, weights, max_iter, np.zeros(k))
+    return min_norm_point_chol(gram, k, weights, max_iter, np.zeros(k))
 
 
 @jit
@@ -224,72 +166,7 @@ def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
     solution over nearly the same vectors: a few iterations instead of one
     per vector); all-zero ``init`` is the cold start from the shortest vector.
     """
-    for a in range(k):
-        weights[a] = 0.0
-    if k == 0:
-        return 0.0
-    diag_max = 0.0
-    first = 0
-    for a in range(k):
-        diag_max = max(diag_max, gram[a, a])
-        if gram[a, a] < gram[first, first]:
-            first = a
-    tol = 1e-12 * max(diag_max, 1e-300)
-    corral = np.empty(k + 1, dtype=np.int64)
-    lam = np.empty(k + 1)
-    mu = np.empty(k + 1)
-    s = 0
-    for a in range(k):
-        if init[a] > 0.0 and s < k:
-            corral[s] = a
-            lam[s] = init[a]
-            s += 1
-    # an affinely dependent warm corral loses its smallest weights first
-    while s > 0 and not _solve_affine(gram, corral, s, mu):
-        small = 0
-        for a in range(1, s):
-            if lam[a] < lam[small]:
-                small = a
-        corral[small] = corral[s - 1]
-        lam[small] = lam[s - 1]
-        s -= 1
-    if s > 0:
-        _normalise(lam, s)
-        s = _minor_cycle(gram, corral, s, lam, mu, first, k, True)
-        _normalise(lam, s)
-    if s == 0:
-        s = 1
-        corral[0] = first
-        lam[0] = 1.0
-    xx = _quad(gram, corral, lam, s)
-    for _ in range(max_iter):
-        # x . p_j for every vector j
-        best_j = -1
-        best_v = np.inf
-        for j in range(k):
-            v = 0.0
-            for a in range(s):
-                v += lam[a] * gram[corral[a], j]
-            if v < best_v:
-                best_v = v
-                best_j = j
-        if best_v >= xx - tol or s > k:
-            break
-        in_corral = False
-        for a in range(s):
-            if corral[a] == best_j:
-                in_corral = True
-        if in_corral:
-            break
-        corral[s] = best_j
-        lam[s] = 0.0
-        s += 1
-        s = _minor_cycle(gram, corral, s, lam, mu, first, k, False)
-        _normalise(lam, s)
-        xx = max(_quad(gram, corral, lam, s), 0.0)
-    for a in range(s):
-        weights[corral[a]] = lam[a]
-    return xx
+    return min_norm_point_chol(gram, k, weights, max_iter, init)
 
 
 @jit

@@ -1,0 +1,119 @@
+"""Wolfe's min-norm point with the updated Cholesky factor, on corrals of hundreds.
+
+The joint problem's min-norm points have supports of 100-300 nearly orthogonal
+vectors; these tests build such sets (and harder ones) and compare with the
+convex QP ``min w^T G w`` over the simplex solved by Clarabel.
+"""
+
+from __future__ import annotations
+
+import clarabel
+import numpy as np
+import pytest
+from scipy import sparse
+
+from krot_colmap.kernels import wolfe
+
+
+def _qp_min_norm(gram):
+    """Reference: ``min ||sum w_i p_i||^2`` over the simplex, by Clarabel."""
+    k = gram.shape[0]
+    P = sparse.csc_matrix(np.triu(gram + gram.T))  # Clarabel: 1/2 x^T P x, upper triangle
+    q = np.zeros(k)
+    A = sparse.csc_matrix(np.vstack([np.ones((1, k)), -np.eye(k)]))
+    b = np.concatenate([[1.0], np.zeros(k)])
+    cones = [clarabel.ZeroConeT(1), clarabel.NonnegativeConeT(k)]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = 1e-12
+    settings.tol_gap_rel = 1e-12
+    settings.tol_feas = 1e-12
+    sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+    w = np.maximum(np.asarray(sol.x), 0.0)
+    w /= w.sum()
+    return w, float(w @ gram @ w)
+
+
+def _sparse_like(rng, k, n_images, n_points):
+    """Vectors shaped like joint gradients: 3 entries on an image, 3 on a point."""
+    dim = 3 * (n_images + n_points)
+    V = np.zeros((k, dim))
+    for a in range(k):
+        j = rng.integers(n_images)
+        p = rng.integers(n_points)
+        g = rng.standard_normal(6)
+        g[:3] += 1.5  # a common drift on the image part: the origin is often outside
+        g /= np.linalg.norm(g)
+        V[a, 3 * j : 3 * j + 3] = g[:3]
+        V[a, 3 * (n_images + p) : 3 * (n_images + p) + 3] = g[3:]
+    return V
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_large_corrals_match_the_qp(case):
+    rng = np.random.default_rng(1000 + case)
+    k = [40, 120, 250, 80, 200, 160][case]
+    if case < 3:
+        V = _sparse_like(rng, k, n_images=max(3, k // 8), n_points=k)
+    elif case == 3:  # dense, far from the origin
+        V = rng.standard_normal((k, 30)) + 3.0 * rng.standard_normal(30)
+    elif case == 4:  # the origin inside the hull
+        V = rng.standard_normal((k, 50)) + rng.standard_normal(50)
+        V -= rng.dirichlet(np.ones(k)) @ V
+    else:  # duplicates and near-duplicates
+        V = _sparse_like(rng, k, 10, k // 2)
+        V[rng.integers(0, k, k // 4)] = V[0] * (1 + 1e-13)
+    gram = np.ascontiguousarray(V @ V.T)
+    w = np.full(k, np.nan)
+    sq = wolfe.min_norm_point_chol(gram, k, w, 50 + 5 * k, np.zeros(k))
+    w_ref, sq_ref = _qp_min_norm(gram)
+    assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+    assert sq == pytest.approx(w @ gram @ w, abs=1e-12)
+    # the same min-norm point (unique even where the weights are not)
+    scale = max(sq_ref, 1e-6)
+    assert sq <= sq_ref + 1e-8 * scale + 1e-10, (sq, sq_ref)
+    assert np.linalg.norm(V.T @ w - V.T @ w_ref) <= 1e-4 * np.sqrt(scale) + 1e-5
+
+
+def test_warm_start_gives_the_same_point_in_fewer_steps():
+    rng = np.random.default_rng(7)
+    k = 200
+    V = _sparse_like(rng, k, 25, 200)
+    gram = np.ascontiguousarray(V @ V.T)
+    w_cold = np.empty(k)
+    sq_cold = wolfe.min_norm_point_chol(gram, k, w_cold, 50 + 5 * k, np.zeros(k))
+    # the next step's problem: slightly moved vectors, warm from the last weights
+    V2 = V + 1e-3 * rng.standard_normal(V.shape) * (V != 0)
+    gram2 = np.ascontiguousarray(V2 @ V2.T)
+    w_a = np.empty(k)
+    w_b = np.empty(k)
+    sq_a = wolfe.min_norm_point_chol(gram2, k, w_a, 50 + 5 * k, np.zeros(k))
+    sq_b = wolfe.min_norm_point_chol(gram2, k, w_b, 50 + 5 * k, w_cold)
+    assert sq_b == pytest.approx(sq_a, rel=1e-7, abs=1e-12)
+    np.testing.assert_allclose(V2.T @ w_b, V2.T @ w_a, atol=1e-6)
+    assert sq_cold > 0.0
+
+
+def test_factor_updates_match_a_fresh_cholesky():
+    rng = np.random.default_rng(3)
+    k = 12
+    V = rng.standard_normal((k, 20))
+    gram = V @ V.T
+    R = np.zeros((k + 1, k + 1))
+    corral = np.arange(k, dtype=np.int64)
+    for s in range(k):
+        assert wolfe._chol_add(R, s, gram, corral, s)
+    keep = list(range(k))
+    for pos in (5, 0, 7, 3):
+        wolfe._chol_delete(R, len(keep), pos)
+        del keep[pos]
+        s = len(keep)
+        M = 1.0 + gram[np.ix_(keep, keep)]
+        U = np.triu(R[:s, :s])
+        np.testing.assert_allclose(U.T @ U, M, atol=1e-10)
+        # affine weights solve M y = e up to scale
+        mu = np.empty(k + 1)
+        tmp = np.empty(k + 1)
+        wolfe._affine(R, s, mu, tmp)
+        y = np.linalg.solve(M, np.ones(s))
+        np.testing.assert_allclose(mu[:s], y / y.sum(), atol=1e-10)
