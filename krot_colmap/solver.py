@@ -119,6 +119,8 @@ class _Joint:
         self.max_active = max_active
         self.last_obs = np.empty(0, dtype=np.int64)
         self.last_weights = np.empty(0)
+        self.stamp = np.zeros(problem.n_obs, dtype=np.int64)  # scratch of moved_observations
+        self.tag = 0
 
     def min_norm(self, t, X, err, eps):
         p = self.p
@@ -160,8 +162,10 @@ class _Joint:
         np.add.at(dX, p.obs_point[obs], wg[:, 3:])
         images = np.unique(p.obs_image[obs])
         images = images[images != self.fixed]  # the gauge image does not move
+        self.tag += 1
         moved = moved_observations(
-            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, np.unique(p.obs_point[obs])
+            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, np.unique(p.obs_point[obs]),
+            self.stamp, self.tag,
         )  # fmt: skip
         alpha, f_new = joint_line_search(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,

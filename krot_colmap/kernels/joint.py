@@ -135,13 +135,15 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
 
 
 @jit
-def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points):
-    """Sorted observations of the given images and points, without repeats.
+def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points, stamp, tag):
+    """Observations of the given images and points, each once (in no set order).
 
     Parameters
     ----------
     cam_ptr, cam_obs : CSR of observations by image.  pt_ptr, pt_obs : by point.
     images : (a,) int64 image indices.  points : (b,) int64 point indices.
+    stamp : (n_obs,) int64 scratch kept between calls, entries < ``tag``.
+    tag : int, a value not yet in ``stamp`` (marks this call's observations).
 
     Returns
     -------
@@ -156,13 +158,16 @@ def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points):
     pos = 0
     for r in range(images.shape[0]):
         for e in range(cam_ptr[images[r]], cam_ptr[images[r] + 1]):
-            out[pos] = cam_obs[e]
+            out[pos] = cam_obs[e]  # distinct: an observation has one image
+            stamp[cam_obs[e]] = tag
             pos += 1
     for r in range(points.shape[0]):
         for e in range(pt_ptr[points[r]], pt_ptr[points[r] + 1]):
-            out[pos] = pt_obs[e]
-            pos += 1
-    return np.unique(out)
+            i = pt_obs[e]
+            if stamp[i] != tag:
+                out[pos] = i
+                pos += 1
+    return out[:pos].copy()
 
 
 @jit
