@@ -1,8 +1,10 @@
 """``report.html``: one self-contained page, plots as PNG embedded in base64.
 
 matplotlib is imported lazily and used through its Agg canvas only (no
-pyplot, no global backend).  Everything the page shows comes in a
-:class:`Page`; this module computes no statistics of its own.
+pyplot, no global backend).  The figures have fixed margins in inches, not a
+layout engine: constrained layout draws every figure once more to measure it
+and doubled the time spent on the plots.  Everything the page shows comes in
+a :class:`Page`; this module computes no statistics of its own.
 """
 
 from __future__ import annotations
@@ -80,11 +82,24 @@ class Page:
     notes: list[str] = field(default_factory=list)
 
 
-def _figure(width: float = 7.0, height: float = 3.6):
+# Margins around the axes, in inches: room for the tick labels and the axis
+# label (left, bottom), the last tick label (right), a title (top).
+LEFT_INCHES, RIGHT_INCHES, BOTTOM_INCHES, TOP_INCHES = 0.85, 0.2, 0.55, 0.12
+TITLE_INCHES = 0.35  # top margin above axes with a title
+GAP_INCHES = 0.85  # between side-by-side axes: the right one's tick labels and axis label
+
+
+def _figure(width: float = 7.0, height: float = 3.6, *, bottom: float = BOTTOM_INCHES, top: float = TOP_INCHES,
+            ncols: int = 1):  # fmt: skip
+    """A figure on an Agg canvas whose subplots (1 row, ``ncols``) get fixed margins."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=100)
+    span = width - LEFT_INCHES - RIGHT_INCHES
+    axis = (span - (ncols - 1) * GAP_INCHES) / ncols
+    fig.subplots_adjust(left=LEFT_INCHES / width, right=1 - RIGHT_INCHES / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=GAP_INCHES / axis)  # fmt: skip
     FigureCanvasAgg(fig)
     return fig
 
@@ -119,14 +134,16 @@ def per_image_png(per_image: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
     """Grouped bars of the max error of every image, one colour per model."""
     ids = sorted({int(i) for ids, _ in per_image.values() for i in ids})
     pos = {i: k for k, i in enumerate(ids)}
-    fig = _figure(max(7.0, min(16.0, 0.12 * len(ids) * len(per_image))), 3.6)
+    rotated = 15 < len(ids) <= 40  # vertical image_id labels: as tall as the longest is wide
+    bottom = BOTTOM_INCHES - 0.15 + 0.09 * max(len(str(i)) for i in ids) if rotated and ids else BOTTOM_INCHES
+    fig = _figure(max(7.0, min(16.0, 0.12 * len(ids) * len(per_image))), max(3.6, bottom + 2.4), bottom=bottom)
     ax = fig.add_subplot()
     width = 0.8 / max(1, len(per_image))
     for s, ((name, (img, mx)), color) in enumerate(zip(per_image.items(), COLORS[1:], strict=False)):
         x = np.array([pos[int(i)] for i in img], dtype=float) + (s - (len(per_image) - 1) / 2) * width
         ax.bar(x, np.nan_to_num(np.asarray(mx, dtype=float), posinf=0.0), width=width, color=color, label=name)
     if len(ids) <= 40:
-        ax.set_xticks(range(len(ids)), [str(i) for i in ids], rotation=90 if len(ids) > 15 else 0)
+        ax.set_xticks(range(len(ids)), [str(i) for i in ids], rotation=90 if rotated else 0)
         ax.set_xlabel("image_id")
     else:
         ax.set_xlabel("images (by image_id)")
@@ -186,7 +203,7 @@ def _subsample(x: np.ndarray, n: int = MAX_PLOT_POINTS) -> np.ndarray:
 def views_png(v: Views) -> str:
     """Top-down and side view, reference grey and compared blue; cameras as markers."""
     B = view_basis(v.ref_points, v.up)
-    fig = _figure(11.0, 4.8)
+    fig = _figure(11.0, 4.8, top=TITLE_INCHES, ncols=2)
     axes = fig.subplots(1, 2)
     pts = np.concatenate([v.ref_points, v.points]) @ B.T
     cams = np.concatenate([v.ref_centers, v.centers]) @ B.T
