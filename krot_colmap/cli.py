@@ -330,4 +330,18 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
 
 
 def entrypoint() -> None:
-    sys.exit(main())
+    """``krot-colmap`` and ``python -m krot_colmap``: one command, then the process ends.
+
+    numba, pycolmap, open3d and matplotlib leave some 200,000 long-lived objects
+    that every full garbage collection walks again, during the run and at
+    interpreter exit: about 0.2 s of a warm ``solve --json-only`` of a small
+    model, 0.5 s with the report.  Rarer young collections (hence rarer full
+    ones) and a frozen heap at the end save that.  Only here: :func:`main`
+    called from Python (the tests, a script) runs with the default settings.
+    """
+    import gc
+
+    gc.set_threshold(10_000, 10, 10)
+    code = main()
+    gc.freeze()  # nothing is left to collect: exit without a last pass over every object
+    sys.exit(code)
