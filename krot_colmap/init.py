@@ -9,6 +9,7 @@ no initial poses.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .kernels.linear import back_substitute, schur_system
@@ -38,7 +39,7 @@ def weighted_linear_solve(
     cam_index[free] = np.arange(free.size)
     S, rhs, Hkk_inv, sk = schur_system(
         p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs,
-        weight, cam_index, free.size,
+        weight, cam_index, free.size, numba.get_num_threads(),
     )  # fmt: skip
     reg = 1e-12 * np.trace(S) / max(S.shape[0], 1)
     S[np.diag_indices_from(S)] += reg

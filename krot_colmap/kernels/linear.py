@@ -62,10 +62,16 @@ def _inv3(M):
     return inv / det
 
 
-@jit
+@pjit
 def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam_index,
-                 n_free):  # fmt: skip
+                 n_free, n_slots):  # fmt: skip
     """Reduced normal equations in the free translations.
+
+    In parallel without locks: each thread owns the rows of the free images
+    ``c`` with ``c % n_threads == slot``, walks every point (the per-point
+    3x3 work is repeated per thread, the n^2 block updates are split), and
+    adds only to its own rows, in point order: the result is the same bit for
+    bit with any number of threads.
 
     Parameters
     ----------
@@ -75,6 +81,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     cam_index : (n_images,) int64 position of each image's translation among
         the free ones, -1 for the fixed image.
     n_free : int number of free images.
+    n_slots : int >= 1, parallel slots (the number of threads).
 
     Returns
     -------
@@ -87,12 +94,25 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     rhs = np.zeros(m)
     Hkk_inv = np.empty((n_points, 3, 3))
     sk_all = np.empty((n_points, 3))
+    n_slots = max(min(n_slots, n_free), 1)
+    for slot in prange(n_slots):
+        _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index,
+                    slot, n_slots, S, rhs, Hkk_inv, sk_all)  # fmt: skip
+    return S, rhs, Hkk_inv, sk_all
+
+
+@jit
+def _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
+                S, rhs, Hkk_inv, sk_all):  # fmt: skip
+    """The rows of :func:`schur_system` owned by ``slot`` (free images ``c % n_slots == slot``);
+    slot 0 also writes the point blocks ``Hkk_inv`` and ``sk_all``."""
+    n_points = pt_ptr.shape[0] - 1
     # camera diagonal blocks and their part of s
     BtB = np.empty((3, 3))
     for i in range(uv.shape[0]):
         j = obs_image[i]
         c = cam_index[j]
-        if c < 0:
+        if c < 0 or c % n_slots != slot:
             continue
         _obs_normal(focal, uv, i, j, weight[i], BtB)
         for a in range(3):
@@ -120,14 +140,20 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         for a in range(3):
             Hkk[a, a] += reg
         Hinv = _inv3(Hkk)
-        Hkk_inv[k] = Hinv
-        sk_all[k] = sk
-        Hs = Hinv @ sk
-        # left[r] = Htk[r] Hinv, once per observation; then the n^2 blocks
+        if slot == 0:
+            Hkk_inv[k] = Hinv
+            sk_all[k] = sk
+        Hs = np.empty(3)
+        for a in range(3):
+            Hs[a] = Hinv[a, 0] * sk[0] + Hinv[a, 1] * sk[1] + Hinv[a, 2] * sk[2]
+        # left[r] = Htk[r] Hinv, once per owned observation; then the n^2 blocks
         # left[r1] Htk[r2]^T with explicit loops (3x3 products through BLAS
         # cost more in call overhead than in arithmetic)
         left = np.empty((n, 3, 3))
         for r1 in range(n):
+            c1 = cam_index[obs_image[pt_obs[lo + r1]]]
+            if c1 < 0 or c1 % n_slots != slot:
+                continue
             for a in range(3):
                 for b in range(3):
                     left[r1, a, b] = (Htk[r1, a, 0] * Hinv[0, b] + Htk[r1, a, 1] * Hinv[1, b]
@@ -135,7 +161,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         for r1 in range(n):
             j1 = obs_image[pt_obs[lo + r1]]
             c1 = cam_index[j1]
-            if c1 < 0:
+            if c1 < 0 or c1 % n_slots != slot:
                 continue
             for a in range(3):
                 rhs[3 * c1 + a] -= (Htk[r1, a, 0] * Hs[0] + Htk[r1, a, 1] * Hs[1]
@@ -151,7 +177,6 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
                             left[r1, a, 0] * Htk[r2, b, 0] + left[r1, a, 1] * Htk[r2, b, 1]
                             + left[r1, a, 2] * Htk[r2, b, 2]
                         )  # fmt: skip
-    return S, rhs, Hkk_inv, sk_all
 
 
 @pjit
