@@ -205,6 +205,26 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **s
     return out
 
 
+def pure_sweep_s(problem, t, X, threads, n=3):
+    """Seconds per plain resection-intersection sweep (no global or joint steps), median of ``n``.
+
+    The solve's own per-sweep times include the joint steps taken after a
+    stall, which is not the cost of a sweep.
+    """
+    from krot_colmap.options import SolverOptions
+    from krot_colmap.solver import solve
+
+    _set_threads(threads)
+    # stall_rel = -1: a sweep never counts as a stall, so no joint steps
+    opts = SolverOptions(norm="2", max_sweeps=1, threads=threads, global_steps=0, stall_rel=-1.0)
+    times = []
+    for _ in range(n):
+        tic = time.perf_counter()
+        solve(problem, t, X, opts)
+        times.append(time.perf_counter() - tic)
+    return float(np.median(times))
+
+
 def _repeat(fn, runs, cheap_s):
     """Run ``fn`` up to ``runs`` times, once only if the first run took over ``cheap_s``."""
     first = fn()
@@ -528,6 +548,7 @@ def bench_tower(init_path: Path, model_path: Path, args, out_dir: Path, notes: l
     for threads in sorted({n_all, 1}, reverse=True):
         runs = _repeat(lambda th=threads: timed_solve(p, t0, X0, th, cap, args.max_sweeps, target), args.runs, args.cheap_s)
         out["paper_init"][str(threads)] = {
+            "pure_sweep_s": pure_sweep_s(p, t0, X0, threads),
             "runs": len(runs),
             "time_to_target_s": _median([r.get("time_to_target_s") for r in runs]),
             "reached": all(r.get("reached") for r in runs),
@@ -621,6 +642,7 @@ def _child(spec_json: str) -> None:
     t0, X0 = initial_solution(problem)
     init_s = time.perf_counter() - tic
     r = timed_solve(problem, t0, X0, spec["threads"], spec["cap"], spec["max_sweeps"])
+    r["pure_sweep_s"] = pure_sweep_s(problem, t0, X0, spec["threads"])
     final = r.get("max_px")
     if final is not None:
         r["time_to_final_0.1pct_s"] = next((a for a, b in r["trace"] if b <= final * 1.001), None)
@@ -681,7 +703,7 @@ def bench_scaling(args, data: Path, notes: list[str]):
     fit = None
     if len(synth) >= 2:
         n = np.array([r["n_obs"] for r in synth], dtype=float)
-        s = np.array([r["median_sweep_s"] for r in synth], dtype=float)
+        s = np.array([r.get("pure_sweep_s", r["median_sweep_s"]) for r in synth], dtype=float)
         slope, icept = np.polyfit(n, s, 1)
         per_obs = s / n
         fit = {
@@ -845,7 +867,9 @@ def build_rows(res, args):
                 f"Threads: {n_all} vs 1 on the Tower solve", ratio, _fmt(ratio, "x"), None,
                 f"1 thread: {_fmt(one['time_per_sweep_s'], 's')}/sweep", ">= 1.7x", _yes(ratio >= 1.7),
                 ratio=ratio, note=f"basis: {basis}; {n_all} threads {_fmt(ours['time_per_sweep_s'], 's')}/sweep "
-                f"(per sweep {_fmt(one['time_per_sweep_s'] / ours['time_per_sweep_s'], 'x')}); "
+                f"(plain sweeps without joint steps: {_fmt(one.get('pure_sweep_s'), 's')} vs "
+                f"{_fmt(ours.get('pure_sweep_s'), 's')}, "
+                f"{_fmt(one['pure_sweep_s'] / ours['pure_sweep_s'] if ours.get('pure_sweep_s') else None, 'x')}); "
                 f"CPU/wall {_fmt(ours['detail'][0].get('cpu_per_wall'))} vs {_fmt(one['detail'][0].get('cpu_per_wall'))}; "
                 f"load average during the run {res['meta'].get('loads', {}).get('tower', 'n/a')}",
             ))  # fmt: skip
@@ -954,7 +978,7 @@ def build_rows(res, args):
             rows.append(_ratio_row(
                 "Time per sweep vs observations (per-obs cost, largest / smallest)", r, _fmt(r, "x"),
                 None, f"slope {_fmt(fit['slope_ns_per_obs'], 'ns/obs')}", "linear: <= 1.5x", _yes(r <= 1.5), ratio=r,
-                note="median sweep time per observation; "
+                note="time per plain sweep (no joint steps) per observation; "
                 + ", ".join(_fmt(x, "ns") for x in fit["per_obs_ns"]),
             ))  # fmt: skip
     cp = res.get("compile")
@@ -1106,14 +1130,15 @@ def to_markdown(res, rows):
         srs = []
         for r in sc["rows"]:
             if "error" in r:
-                srs.append([r["name"], "error", r["error"][:100]] + [""] * 9)
+                srs.append([r["name"], "error", r["error"][:100]] + [""] * 10)
                 continue
             srs.append([r["name"], r["n_obs"], r["n_images"], r["n_points"], _fmt(r["mean_track"]),
                         _fmt(r["init_s"], "s"), _fmt(r["time_s"], "s"), r["sweeps"], _fmt(r["median_sweep_s"], "s"),
-                        r.get("certified"), _fmt(r.get("max_px"), "px"), _rss_txt(r)])  # fmt: skip
+                        _fmt(r.get("pure_sweep_s"), "s"), r.get("certified"), _fmt(r.get("max_px"), "px"),
+                        _rss_txt(r)])  # fmt: skip
         lines.append(_md_table(
-            ["scene", "obs", "images", "points", "track", "init", "solve", "sweeps", "median s/sweep",
-             "certified", "final max", "peak RSS"],
+            ["scene", "obs", "images", "points", "track", "init", "solve", "sweeps", "median s/sweep (with joint steps)",
+             "plain sweep", "certified", "final max", "peak RSS"],
             srs,
         ))  # fmt: skip
         fit = sc.get("fit")

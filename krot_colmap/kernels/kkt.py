@@ -28,6 +28,15 @@ NEWTON_MAX_ITER = 12
 
 
 @jit
+def row_at(A, b, c, d, i, x):
+    """Numerator ``u = A_i x + b_i`` (two entries) and depth ``z = c_i . x + d_i`` of row ``i``."""
+    u0 = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
+    u1 = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
+    z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+    return u0, u1, z
+
+
+@jit
 def _piece(A, b, c, d, x, norm, i, q, g, H):
     """Value of piece ``(i, q)`` at ``x``; its gradient ``g`` (3,) and Hessian ``H`` (3, 3).
 
@@ -38,9 +47,7 @@ def _piece(A, b, c, d, x, norm, i, q, g, H):
     linear pieces of the 1- and max-norms.  Returns ``-inf`` where the piece is
     not smooth (``u = 0``) and ``inf`` behind the camera.
     """
-    u0 = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
-    u1 = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
-    z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+    u0, u1, z = row_at(A, b, c, d, i, x)
     if z <= 0.0:
         return np.inf
     if norm == 2:
