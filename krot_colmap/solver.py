@@ -1,6 +1,8 @@
-"""Resection-intersection driver: sweeps, stall escape, certificate.
+"""Resection-intersection driver: global steps, sweeps, stall escape, certificate.
 
-Each sweep triangulates every point and then resects every image with FDM.
+A few global reweighted linear steps (:mod:`krot_colmap.global_step`) first
+correct a start that is wrong at large scale.  Then each sweep triangulates
+every point and resects every image with FDM.
 When a sweep lowers the max error by less than ``stall_rel`` the solver takes
 joint descent steps over all variables (:mod:`krot_colmap.kernels.joint`),
 which leave the stall, and it stops only when the joint certificate holds: zero
