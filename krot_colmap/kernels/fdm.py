@@ -27,6 +27,8 @@ FDM_TOL_CENTER = 1e-9
 FDM_MAX_ITER = 200
 LS_REL_TOL = 1e-10
 LS_MAX_ITER = 60
+# the KKT Newton polish (:mod:`krot_colmap.kernels.kkt`): on (False only to measure
+# plain FDM), and the relative band of values from which it takes its active pieces
 POLISH = True
 POLISH_BAND = 1e-2
 
