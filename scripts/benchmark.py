@@ -251,18 +251,18 @@ def reference_optimum(problem, model_path: Path, cache_dir: Path, args, upper: f
     key = f"{_rel(model_path)}|norm=2"
     fp = _fingerprint(problem)
     entry = cache.get(key)
-    if args.reference_value is not None:
+
+    def store(value, lo, source):
         entry = {
-            "value_px": float(args.reference_value),
-            "lo_px": None,
-            "source": args.reference_source or "seeded with --reference-value",
-            "fingerprint": fp,
-            "n_obs": problem.n_obs,
+            "value_px": value, "lo_px": lo, "source": source, "fingerprint": fp, "n_obs": problem.n_obs,
             "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        }
+        }  # fmt: skip
         cache[key] = entry
         cache_file.write_text(json.dumps(cache, indent=2) + "\n")
         return {**entry, "cached": False, "key": key}
+
+    if args.reference_value is not None:
+        return store(float(args.reference_value), None, args.reference_source or "seeded with --reference-value")
     if entry is not None and entry.get("fingerprint") == fp:
         return {**entry, "cached": True, "key": key}
     ref = bench_ref.load_reference()
@@ -272,18 +272,8 @@ def reference_optimum(problem, model_path: Path, cache_dir: Path, args, upper: f
         p.R, p.focal, p.uv, p.obs_image, p.obs_point, 2, rel_tol=1e-4, upper=upper,
         n_points=p.n_points, time_limit=3600.0,
     )  # fmt: skip
-    entry = {
-        "value_px": float(hi),
-        "lo_px": float(lo),
-        "source": f"computed here: Clarabel bisection (tests/reference.py), rel_tol 1e-4, "
-        f"{time.perf_counter() - tic:.0f} s",
-        "fingerprint": fp,
-        "n_obs": p.n_obs,
-        "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
-    cache[key] = entry
-    cache_file.write_text(json.dumps(cache, indent=2) + "\n")
-    return {**entry, "cached": False, "key": key}
+    source = f"computed here: Clarabel bisection (tests/reference.py), rel_tol 1e-4, {time.perf_counter() - tic:.0f} s"
+    return store(float(hi), float(lo), source)
 
 
 # ---------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from ._jit import jit
 from .kkt import kkt_polish, row_at
 from .line_search import line_search
 from .meb import meb_center
-from .residuals import num_pieces, piece_signs
+from .residuals import norm_value, num_pieces, piece_signs
 
 FDM_EPS_START = 1e-2
 FDM_EPS_MIN = 1e-7
@@ -41,13 +41,7 @@ def _max_residual(A, b, c, d, n, x, norm):
         u0, u1, z = row_at(A, b, c, d, i, x)
         if z <= 0.0:
             return np.inf
-        if norm == 2:
-            v = math.sqrt(u0 * u0 + u1 * u1) / z
-        elif norm == 1:
-            v = (abs(u0) + abs(u1)) / z
-        else:
-            v = max(abs(u0), abs(u1)) / z
-        f = max(f, v)
+        f = max(f, norm_value(u0, u1, norm) / z)
     return f
 
 
@@ -136,13 +130,7 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         for i in range(n):
             if z[i] <= 0.0:
                 return np.inf, steps
-            if norm == 2:
-                v = math.sqrt(u0[i, 0] ** 2 + u0[i, 1] ** 2) / z[i]
-            elif norm == 1:
-                v = (abs(u0[i, 0]) + abs(u0[i, 1])) / z[i]
-            else:
-                v = max(abs(u0[i, 0]), abs(u0[i, 1])) / z[i]
-            f = max(f, v)
+            f = max(f, norm_value(u0[i, 0], u0[i, 1], norm) / z[i])
         if f <= 0.0:
             break
         thresh = f * (1.0 - eps)

@@ -21,8 +21,8 @@ import numpy as np
 
 from ._jit import jit
 from .line_search import line_search
-from .meb import min_norm_point_gram_warm
 from .residuals import num_pieces, piece_signs, project_numerator
+from .wolfe import min_norm_point_chol
 
 
 @jit
@@ -130,7 +130,7 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
             gram[a, b] = s
             gram[b, a] = s
     weights = np.empty(K)
-    sq = min_norm_point_gram_warm(gram, K, weights, max_iter, init)
+    sq = min_norm_point_chol(gram, K, weights, max_iter, init)
     return weights, math.sqrt(max(sq, 0.0))
 
 

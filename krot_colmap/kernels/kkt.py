@@ -37,6 +37,26 @@ def row_at(A, b, c, d, i, x):
 
 
 @jit
+def _piece_parts(A, b, c, d, x, norm, i, q):
+    """Value ``r`` of piece ``(i, q)`` at ``x`` and what its derivatives need:
+    ``(r, s1, s2, nu, z)`` with ``nu = s . u``.  ``r`` is ``inf`` behind the
+    camera and ``-inf`` where the piece is not smooth (``u = 0``, 2-norm)."""
+    u0, u1, z = row_at(A, b, c, d, i, x)
+    if z <= 0.0:
+        return np.inf, 0.0, 0.0, 0.0, z
+    if norm == 2:
+        nu = math.sqrt(u0 * u0 + u1 * u1)
+        if nu == 0.0:
+            return -np.inf, 0.0, 0.0, 0.0, z
+        s1 = u0 / nu
+        s2 = u1 / nu
+    else:
+        s1, s2 = piece_signs(norm, q)
+        nu = s1 * u0 + s2 * u1
+    return nu / z, s1, s2, nu, z
+
+
+@jit
 def _piece(A, b, c, d, x, norm, i, q, g, H):
     """Value of piece ``(i, q)`` at ``x``; its gradient ``g`` (3,) and Hessian ``H`` (3, 3).
 
@@ -47,19 +67,9 @@ def _piece(A, b, c, d, x, norm, i, q, g, H):
     linear pieces of the 1- and max-norms.  Returns ``-inf`` where the piece is
     not smooth (``u = 0``) and ``inf`` behind the camera.
     """
-    u0, u1, z = row_at(A, b, c, d, i, x)
-    if z <= 0.0:
-        return np.inf
-    if norm == 2:
-        nu = math.sqrt(u0 * u0 + u1 * u1)
-        if nu == 0.0:
-            return -np.inf
-        s1 = u0 / nu
-        s2 = u1 / nu
-    else:
-        s1, s2 = piece_signs(norm, q)
-        nu = s1 * u0 + s2 * u1
-    r = nu / z
+    r, s1, s2, nu, z = _piece_parts(A, b, c, d, x, norm, i, q)
+    if not (r > -np.inf and r < np.inf):
+        return r
     for a in range(3):
         g[a] = (s1 * A[i, 0, a] + s2 * A[i, 1, a] - r * c[i, a]) / z
     for a in range(3):
@@ -110,14 +120,14 @@ def _solve_small(M, v, N):
 
 
 @jit
-def _max_all(A, b, c, d, n, x, norm, g, H):
+def _max_all(A, b, c, d, n, x, norm):
     """Max over every piece at ``x`` and the piece attaining it (index ``i * P + q``)."""
     P = num_pieces(norm)
     best = -np.inf
     arg = -1
     for i in range(n):
         for q in range(P):
-            v = _piece(A, b, c, d, x, norm, i, q, g, H)
+            v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
             if v > best:
                 best = v
                 arg = i * P + q
@@ -152,7 +162,7 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
     thresh = f * (1.0 - band)
     for i in range(n):
         for q in range(P):
-            v = _piece(A, b, c, d, x, norm, i, q, g, H)
+            v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
             if v < thresh or v <= val[MAX_ACTIVE - 1]:
                 continue
             pos = MAX_ACTIVE - 1
@@ -235,7 +245,7 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
                 lam[k] /= s
             continue
         # every other piece must lie below gamma
-        f_new, arg = _max_all(A, b, c, d, n, xn, norm, g, H)
+        f_new, arg = _max_all(A, b, c, d, n, xn, norm)
         if not f_new > gam * (1.0 + 1e-12):
             if not f_new <= f:
                 # no lower than the start: the start was the optimum to rounding

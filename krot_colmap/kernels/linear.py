@@ -68,7 +68,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     """Reduced normal equations in the free translations.
 
     In parallel without locks: each thread owns the rows of the free images
-    ``c`` with ``c % n_threads == slot``, walks every point (the per-point
+    ``c`` with ``c % n_slots == slot``, walks every point (the per-point
     3x3 work is repeated per thread, the n^2 block updates are split), and
     adds only to its own rows, in point order: the result is the same bit for
     bit with any number of threads.

@@ -159,17 +159,6 @@ def min_norm_point_gram(gram, k, weights, max_iter):
 
 
 @jit
-def min_norm_point_gram_warm(gram, k, weights, max_iter, init):
-    """:func:`min_norm_point_gram` started from the weights ``init`` (k,).
-
-    The vectors with positive ``init`` form the first corral (a previous
-    solution over nearly the same vectors: a few iterations instead of one
-    per vector); all-zero ``init`` is the cold start from the shortest vector.
-    """
-    return min_norm_point_chol(gram, k, weights, max_iter, init)
-
-
-@jit
 def meb_center(G, k, out):
     """MEB centre of ``k`` unit vectors in 3-D: closed form up to four, Wolfe above.
 
