@@ -167,3 +167,45 @@ def test_linear_start_is_exact_on_noiseless_rays():
     f = fdm.linear_start(A, b, c, d, len(d), x, 2)
     assert f < 1e-9
     np.testing.assert_allclose(x, x_true, atol=1e-9)
+
+
+@pytest.mark.parametrize("norm", NORMS, ids=NORM_IDS)
+def test_max_outside_and_drop_match_numpy(norm):
+    """The piece scan against an active set, and the removal from it.
+
+    The scan must never name a member of the set: when rounding put an active
+    piece a hair above gamma, the polish used to add it a second time, its
+    system turned singular and the polish gave up (one Tower point in seven).
+    """
+    rng = np.random.default_rng(77 + norm)
+    P = _pieces(norm)
+    for _ in range(20):
+        A, b, c, d, x_true = point_problem(rng, int(rng.integers(3, 12)), 2.0)
+        x = x_true + 0.1 * rng.standard_normal(3)
+        n = len(d)
+        u = A @ x + b
+        z = c @ x + d
+        if norm == 2:
+            vals = np.linalg.norm(u, axis=1) / z
+        else:
+            signs = np.array([kkt.piece_signs(norm, q) for q in range(P)])
+            vals = ((u @ signs.T) / z[:, None]).ravel()  # index i * P + q
+        m = min(int(rng.integers(1, 5)), n * P)
+        act = np.full(kkt.MAX_ACTIVE, -1, dtype=np.int64)
+        act[:m] = rng.choice(n * P, m, replace=False)
+        f_all, f_in, f_out, arg = kkt._max_outside(A, b, c, d, n, x, norm, act, m, P)
+        inside = np.zeros(n * P, bool)
+        inside[act[:m]] = True
+        assert f_all == pytest.approx(vals.max(), rel=1e-12)
+        assert f_in == pytest.approx(vals[inside].min(), rel=1e-12)
+        if (~inside).any():
+            assert f_out == pytest.approx(vals[~inside].max(), rel=1e-12)
+            assert not inside[arg] and vals[arg] == pytest.approx(f_out, rel=1e-12)
+        else:
+            assert arg == -1 and f_out == -np.inf
+    lam = np.array([0.5, -0.2, 0.4, 0.3])
+    act = np.array([7, 3, 9, 1], dtype=np.int64)
+    assert kkt._drop(act, lam, 4, 1) == 3
+    np.testing.assert_array_equal(act[:3], [7, 9, 1])
+    np.testing.assert_allclose(lam[:3], np.array([0.5, 0.4, 0.3]) / 1.2)
+

@@ -197,8 +197,9 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         alpha_hint = alpha
         f = f_new
         steps += 1
-        if steps >= 2:
+        if steps >= 3:
             # PARTAN: search along x_k - x_{k-2}, the valley the MEB steps zigzag in
+            # (from step 3: most sub-problems end in the KKT polish at step 2)
             v0 = x[0] - xp2[0]
             v1 = x[1] - xp2[1]
             v2 = x[2] - xp2[2]

@@ -8,7 +8,10 @@ the solution of the KKT system of those pieces,
     sum_k lam_k grad r_k(x) = 0,   r_k(x) = gamma,   sum_k lam_k = 1,
 
 ``4 + m`` equations in ``(x, gamma, lam)`` for ``m <= 4`` pieces, which Newton's
-method solves in a few steps.  The result is accepted only if every multiplier
+method solves in a few steps.  The active set changes as soon as an iterate
+shows it wrong (a clearly negative multiplier leaves, a piece above gamma
+joins), and a Newton step that grows instead of shrinking ends the try.  The
+result is accepted only if every multiplier
 is non-negative, every other piece lies below ``gamma`` and the max did not
 rise: then ``x`` is a KKT point of the max of pseudo-convex pieces, hence its
 global minimum.  Otherwise the caller goes on with FDM.
@@ -25,6 +28,15 @@ from .residuals import num_pieces, piece_signs
 
 MAX_ACTIVE = 4
 NEWTON_MAX_ITER = 12
+# a Newton step shorter than STEP_TOL (relative to 1 + |x|) means converged;
+# so does one whose successor, predicted from the quadratic rate, is that short
+STEP_TOL = 1e-12
+# a step over DIVERGE times the last on the same active set: Newton diverges
+DIVERGE = 2.0
+# before convergence a multiplier below -EARLY_DROP drops its piece, and once
+# the step is under ADD_BAND (relative) a piece above gamma joins the set
+EARLY_DROP = 1e-2
+ADD_BAND = 1e-4
 
 
 @jit
@@ -120,18 +132,46 @@ def _solve_small(M, v, N):
 
 
 @jit
-def _max_all(A, b, c, d, n, x, norm):
-    """Max over every piece at ``x`` and the piece attaining it (index ``i * P + q``)."""
-    P = num_pieces(norm)
-    best = -np.inf
+def _max_outside(A, b, c, d, n, x, norm, act, m, P):
+    """The pieces at ``x`` against the active set ``act[:m]``.
+
+    Returns ``(f_all, f_in_min, f_out, arg)``: the max over every piece, the
+    min over the active ones, the max over the others and the piece attaining
+    it (index ``i * P + q``, -1 if none).
+    """
+    f_all = -np.inf
+    f_in_min = np.inf
+    f_out = -np.inf
     arg = -1
     for i in range(n):
         for q in range(P):
             v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
-            if v > best:
-                best = v
+            f_all = max(f_all, v)
+            inside = False
+            for k in range(m):
+                inside = inside or act[k] == i * P + q
+            if inside:
+                f_in_min = min(f_in_min, v)
+            elif v > f_out:
+                f_out = v
                 arg = i * P + q
-    return best, arg
+    return f_all, f_in_min, f_out, arg
+
+
+@jit
+def _drop(act, lam, m, k):
+    """Remove entry ``k`` of the active set ``act[:m]``, renormalise the
+    multipliers to sum 1; returns the new size."""
+    for e in range(k, m - 1):
+        act[e] = act[e + 1]
+        lam[e] = lam[e + 1]
+    m -= 1
+    s = 0.0
+    for e in range(m):
+        s += lam[e]
+    for e in range(m):
+        lam[e] /= s
+    return m
 
 
 @jit
@@ -185,6 +225,7 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
     M = np.empty((4 + MAX_ACTIVE, 4 + MAX_ACTIVE))
     v = np.empty(4 + MAX_ACTIVE)
     steps = 0
+    prev = np.inf  # last step length on the current active set
     while steps < NEWTON_MAX_ITER:
         N = 4 + m
         for e in range(N):
@@ -217,46 +258,63 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
         if not _solve_small(M, v, N):
             return np.nan, steps
         step = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        steps += 1
+        if step > DIVERGE * prev:
+            # moving away instead of converging: no KKT point of this set near here
+            return np.nan, steps
+        # Newton's next step, predicted from the quadratic rate of the last two
+        nxt = step * step * step / (prev * prev) if prev < np.inf else np.inf
+        prev = step
         for a in range(3):
             xn[a] += v[a]
         gam += v[3]
         for k in range(m):
             lam[k] += v[4 + k]
-        steps += 1
-        scale = 1.0 + math.sqrt(xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2])
-        if step > 1e-12 * scale:
-            continue
-        # converged on this active set: multipliers must be non-negative
         worst = 0
         for k in range(1, m):
             if lam[k] < lam[worst]:
                 worst = k
+        scale = 1.0 + math.sqrt(xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2])
+        if step > STEP_TOL * scale and not (step < 1e-6 * scale and nxt <= STEP_TOL * scale):
+            # not converged yet; the active set changes as soon as the iterate
+            # shows it wrong: a clearly negative multiplier leaves, a piece
+            # above gamma joins
+            if m > 2 and lam[worst] < -EARLY_DROP:
+                m = _drop(act, lam, m, worst)
+                prev = np.inf
+            elif m < MAX_ACTIVE and step <= ADD_BAND * scale:
+                f_all, f_in, f_out, arg = _max_outside(A, b, c, d, n, xn, norm, act, m, P)
+                if f_out > gam * (1.0 + 1e-9):
+                    act[m] = arg
+                    lam[m] = 0.0
+                    m += 1
+                    prev = np.inf
+            continue
+        f_all, f_in, f_out, arg = _max_outside(A, b, c, d, n, xn, norm, act, m, P)
+        if step > STEP_TOL * scale and not (f_in >= gam * (1.0 - 1e-10) and f_all <= gam * (1.0 + 1e-10)):
+            # predicted converged, but the pieces do not meet at gamma yet
+            continue
+        # converged on this active set: multipliers must be non-negative
         if lam[worst] < -1e-12:
             if m <= 2:
                 return np.nan, steps
-            for k in range(worst, m - 1):
-                act[k] = act[k + 1]
-                lam[k] = lam[k + 1]
-            m -= 1
-            s = 0.0
-            for k in range(m):
-                s += lam[k]
-            for k in range(m):
-                lam[k] /= s
+            m = _drop(act, lam, m, worst)
+            prev = np.inf
             continue
         # every other piece must lie below gamma
-        f_new, arg = _max_all(A, b, c, d, n, xn, norm)
-        if not f_new > gam * (1.0 + 1e-12):
-            if not f_new <= f:
-                # no lower than the start: the start was the optimum to rounding
-                return (f, steps) if f_new <= f * (1.0 + 1e-12) else (np.nan, steps)
-            x[0] = xn[0]
-            x[1] = xn[1]
-            x[2] = xn[2]
-            return f_new, steps
-        if m == MAX_ACTIVE:
-            return np.nan, steps
-        act[m] = arg
-        lam[m] = 0.0
-        m += 1
+        if f_out > gam * (1.0 + 1e-12):
+            if m == MAX_ACTIVE:
+                return np.nan, steps
+            act[m] = arg
+            lam[m] = 0.0
+            m += 1
+            prev = np.inf
+            continue
+        if not f_all <= f:
+            # no lower than the start: the start was the optimum to rounding
+            return (f, steps) if f_all <= f * (1.0 + 1e-12) else (np.nan, steps)
+        x[0] = xn[0]
+        x[1] = xn[1]
+        x[2] = xn[2]
+        return f_all, steps
     return np.nan, steps
