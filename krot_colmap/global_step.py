@@ -16,6 +16,7 @@ Steps stop when one lowers the max by less than ``min_gain``.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .init import weighted_linear_solve
@@ -89,7 +90,7 @@ def lawson_steps(
         dX = X_ls - X
         alpha, f_new = joint_line_search(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, all_obs, code,
-            LS_REL_TOL, LS_MAX_ITER,
+            LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
         )  # fmt: skip
         if not (alpha > 0.0 and np.isfinite(f_new) and f_new < f):
             break

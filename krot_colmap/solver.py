@@ -105,6 +105,7 @@ def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
     alpha, f_new = joint_line_search(
         p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X,
         np.ascontiguousarray(dt), np.ascontiguousarray(dX), obs, norm, LS_REL_TOL, LS_MAX_ITER,
+        numba.get_num_threads(),
     )  # fmt: skip
     if alpha > 0.0 and np.isfinite(f_new):
         t += alpha * dt
@@ -171,7 +172,7 @@ class _Joint:
         )  # fmt: skip
         alpha, f_new = joint_line_search(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
-            LS_REL_TOL, LS_MAX_ITER,
+            LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
         )  # fmt: skip
         if not alpha > 0.0 or not np.isfinite(f_new):
             return mnorm, False

@@ -18,10 +18,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
-from ._jit import jit
-from .line_search import line_search
+from ._jit import jit, pjit
 from .residuals import num_pieces, piece_signs, project_numerator
+from .wide_line_search import line_search_wide
 from .wolfe import min_norm_point_chol
 
 
@@ -170,10 +171,14 @@ def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points, stamp, 
     return out[:pos].copy()
 
 
-@jit
+# below this many moved observations per thread a chunk is not worth a thread
+CHUNK_MIN = 2048
+
+
+@pjit
 def joint_line_search(R, focal, uv, obs_image, obs_point, t, X, dt, dX, moved, norm,
-                      rel_tol, max_iter):  # fmt: skip
-    """Exact step along ``(dt, dX)`` over the observations it moves.
+                      rel_tol, max_iter, n_threads):  # fmt: skip
+    """Exact step along ``(dt, dX)`` over the observations it moves, on all threads.
 
     Parameters
     ----------
@@ -181,6 +186,7 @@ def joint_line_search(R, focal, uv, obs_image, obs_point, t, X, dt, dX, moved, n
     dt : (n_images, 3), dX : (n_points, 3) the direction.
     moved : (n_moved,) int64 observations whose image or point moves.
     norm : int.  rel_tol, max_iter : line-search settings.
+    n_threads : int, threads for the evaluations (``numba.get_num_threads()``).
 
     Returns
     -------
@@ -191,7 +197,7 @@ def joint_line_search(R, focal, uv, obs_image, obs_point, t, X, dt, dX, moved, n
     u1 = np.empty((n, 2))
     z = np.empty(n)
     w = np.empty(n)
-    for r in range(n):
+    for r in prange(n):
         i = moved[r]
         j = obs_image[i]
         k = obs_point[i]
@@ -205,5 +211,6 @@ def joint_line_search(R, focal, uv, obs_image, obs_point, t, X, dt, dX, moved, n
         u1[r, 0] = focal[j, 0] * (uv[i, 0] * da2 - da0)
         u1[r, 1] = focal[j, 1] * (uv[i, 1] * da2 - da1)
         w[r] = da2
-    alpha, f, _ = line_search(u0, u1, z, w, n, norm, 0.0, rel_tol, max_iter)
+    n_chunks = max(1, min(n_threads, n // CHUNK_MIN))
+    alpha, f, _ = line_search_wide(u0, u1, z, w, n, norm, rel_tol, max_iter, n_chunks)
     return alpha, f

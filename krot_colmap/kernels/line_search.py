@@ -183,6 +183,28 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     best_a, best_f = lo, flo
     if fhi < best_f:
         best_a, best_f = hi, fhi
+    best_a, best_f, more = refine(u0, u1, z, w, n, norm, lo, hi, ia, qa, ib, qb, best_a, best_f,
+                                  rel_tol, max_iter)  # fmt: skip
+    return best_a, best_f, evals + more
+
+
+@jit
+def refine(u0, u1, z, w, n, norm, lo, hi, ia, qa, ib, qb, best_a, best_f, rel_tol, max_iter):
+    """The minimum of ``f`` in a bracket ``[lo, hi]`` (see :func:`line_search`).
+
+    Parameters
+    ----------
+    u0, u1, z, w, n, norm : as in :func:`max_along`.
+    lo, hi : floats, the slope of ``f`` is negative at ``lo``, non-negative at ``hi``.
+    ia, qa / ib, qb : the maximal pieces at ``lo`` / at ``hi``.
+    best_a, best_f : the better end and its value.
+    rel_tol, max_iter : as in :func:`line_search`.
+
+    Returns
+    -------
+    (alpha, f_alpha, evaluations)
+    """
+    evals = 0
     # the min of a max of smooth unimodal pieces: the crossing of the maximal
     # decreasing piece at lo with the maximal increasing piece at hi, or the
     # minimum of one of them (the maximal pieces at lo and hi come from the
