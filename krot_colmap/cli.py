@@ -332,7 +332,7 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
 def entrypoint() -> None:
     """``krot-colmap`` and ``python -m krot_colmap``: one command, then the process ends.
 
-    numba, pycolmap, open3d and matplotlib leave some 200,000 long-lived objects
+    numba, pycolmap and open3d leave some 200,000 long-lived objects
     that every full garbage collection walks again, during the run and at
     interpreter exit: about 0.2 s of a warm ``solve --json-only`` of a small
     model, 0.5 s with the report.  Rarer young collections (hence rarer full

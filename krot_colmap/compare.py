@@ -1,6 +1,7 @@
 """Geometric comparison of two reconstructions of one scene, with open3d.
 
-The only module that imports open3d (lazily, inside the functions).  Points are
+The only module that imports open3d (lazily, through :func:`_open3d`, which
+defers open3d's dash/plotly-based ``visualization`` package).  Points are
 matched by ``point3D_id`` and cameras by ``image_id`` before they get here: row
 ``k`` of ``points`` and of ``ref_points`` is the same 3D point.
 
@@ -22,6 +23,11 @@ relative to the scene's extent: the diagonal of the box between the 2nd and
 from __future__ import annotations
 
 import contextlib
+import importlib.machinery
+import importlib.util
+import sys
+import threading
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,15 +83,69 @@ def scene_extent(points: np.ndarray) -> float:
     return ext if np.isfinite(ext) and ext > 0 else 1.0
 
 
-def _cloud(points: np.ndarray):
-    import open3d as o3d
+class _DeferredPackage(types.ModuleType):
+    """A package whose ``__init__`` runs when one of its attributes is first read."""
 
+    def _load(self) -> None:
+        with _DEFERRED_LOCK:
+            if type(self) is _DeferredPackage:
+                self.__class__ = types.ModuleType  # from here on an ordinary module
+                try:
+                    self.__spec__.loader.exec_module(self)
+                except BaseException:
+                    self.__class__ = _DeferredPackage  # the next access tries again
+                    raise
+
+    def __getattr__(self, name: str):
+        if name.startswith("__") and name.endswith("__") and name != "__all__":
+            raise AttributeError(name)  # probes for dunders do not load it
+        self._load()
+        return getattr(self, name)
+
+    def __dir__(self):
+        self._load()
+        return list(self.__dict__)
+
+
+_DEFERRED_LOCK = threading.RLock()
+_VISUALIZATION = "open3d.visualization"
+
+
+def _open3d():
+    """``import open3d``, with its ``visualization`` package deferred to first use.
+
+    ``open3d/__init__.py`` imports ``open3d.visualization`` unconditionally, and
+    that imports dash and plotly (for ``draw_plotly``): 0.16 s of the 0.43 s of
+    ``import open3d``, for nothing here.  The package goes into ``sys.modules``
+    unexecuted and runs on its first attribute access, after which it is the
+    module it always is: ``o3d.visualization`` keeps working.  Skipped when
+    open3d is loaded already or its package is laid out differently.
+    """
+    top = None if "open3d" in sys.modules else importlib.util.find_spec("open3d")
+    if top is not None and top.submodule_search_locations and _VISUALIZATION not in sys.modules:
+        spec = importlib.machinery.PathFinder.find_spec(_VISUALIZATION, top.submodule_search_locations)
+        if spec is not None and isinstance(spec.loader, importlib.machinery.SourceFileLoader):
+            vis = importlib.util.module_from_spec(spec)
+            vis.__class__ = _DeferredPackage
+            sys.modules[_VISUALIZATION] = vis
+            try:
+                import open3d
+            except BaseException:
+                sys.modules.pop(_VISUALIZATION, None)
+                raise
+            open3d.visualization = vis  # an import that finds it in sys.modules binds no attribute
+    import open3d
+
+    return open3d
+
+
+def _cloud(points: np.ndarray):
+    o3d = _open3d()
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
 
 
 def _corres(index: np.ndarray):
-    import open3d as o3d
-
+    o3d = _open3d()
     index = np.asarray(index, dtype=np.int32)
     return o3d.utility.Vector2iVector(np.stack([index, index], axis=1))
 
@@ -100,9 +160,7 @@ def _from_matrix(T: np.ndarray, inliers: np.ndarray) -> Similarity:
 
 
 def _estimate(src_cloud, dst_cloud, index: np.ndarray, n: int) -> Similarity:
-    from open3d.pipelines.registration import TransformationEstimationPointToPoint
-
-    est = TransformationEstimationPointToPoint(with_scaling=True)
+    est = _open3d().pipelines.registration.TransformationEstimationPointToPoint(with_scaling=True)
     T = est.compute_transformation(src_cloud, dst_cloud, _corres(index))
     inliers = np.zeros(n, dtype=bool)
     inliers[index] = True
@@ -136,9 +194,8 @@ def fit_similarity(points: np.ndarray, ref_points: np.ndarray, robust: bool = Tr
     sim = _estimate(src_cloud, dst_cloud, everything, n)
     if not robust:
         return sim
-    import open3d as o3d
-    from open3d.pipelines import registration as reg
-
+    o3d = _open3d()
+    reg = o3d.pipelines.registration
     extent = scene_extent(dst)
     o3d.utility.random.seed(seed)
     result = reg.registration_ransac_based_on_correspondence(
@@ -298,8 +355,7 @@ def write_comparison_ply(path: str | Path, comparison: Comparison, ref_points: n
     The colour scale runs from 0 to the 95th percentile of the distances
     (viridis, purple to yellow); that value is returned.
     """
-    import open3d as o3d
-
+    o3d = _open3d()
     dist = comparison.point_distances
     vmax = float(np.percentile(dist, 95)) if dist.size else 0.0
     ref_points = np.asarray(ref_points, dtype=np.float64).reshape(-1, 3)

@@ -1,21 +1,20 @@
-"""``report.html``: one self-contained page, plots as PNG embedded in base64.
+"""``report.html``: one self-contained page, plots as inline SVG.
 
-matplotlib is imported lazily and used through its Agg canvas only (no
-pyplot, no global backend).  The figures have fixed margins in inches, not a
-layout engine: constrained layout draws every figure once more to measure it
-and doubled the time spent on the plots.  Everything the page shows comes in
-a :class:`Page`; this module computes no statistics of its own.
+The figures are drawn by :mod:`krot_colmap.svg_plot` (numpy and strings, no
+plotting library: matplotlib's import and Agg rendering took most of a second
+of every ``solve``).  Everything the page shows comes in a :class:`Page`; this
+module computes no statistics of its own.
 """
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .svg_plot import FONT_SIZE, Figure, nice_ticks, text_width
 
 STAT_COLUMNS = (
     ("max_px", "max"), ("mean_px", "mean"), ("median_px", "median"), ("rmse_px", "RMSE"),
@@ -23,6 +22,8 @@ STAT_COLUMNS = (
 )  # fmt: skip
 MAX_PLOT_POINTS = 20000
 COLORS = ("#7f7f7f", "#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+FIG_WIDTH, FIG_HEIGHT = 700.0, 360.0  # px
+VIEWS_WIDTH = 1100.0  # two panels side by side
 
 
 @dataclass
@@ -82,38 +83,10 @@ class Page:
     notes: list[str] = field(default_factory=list)
 
 
-# Margins around the axes, in inches: room for the tick labels and the axis
-# label (left, bottom), the last tick label (right), a title (top).
-LEFT_INCHES, RIGHT_INCHES, BOTTOM_INCHES, TOP_INCHES = 0.85, 0.2, 0.55, 0.12
-TITLE_INCHES = 0.35  # top margin above axes with a title
-GAP_INCHES = 0.85  # between side-by-side axes: the right one's tick labels and axis label
-
-
-def _figure(width: float = 7.0, height: float = 3.6, *, bottom: float = BOTTOM_INCHES, top: float = TOP_INCHES,
-            ncols: int = 1):  # fmt: skip
-    """A figure on an Agg canvas whose subplots (1 row, ``ncols``) get fixed margins."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=100)
-    span = width - LEFT_INCHES - RIGHT_INCHES
-    axis = (span - (ncols - 1) * GAP_INCHES) / ncols
-    fig.subplots_adjust(left=LEFT_INCHES / width, right=1 - RIGHT_INCHES / width, bottom=bottom / height,
-                        top=1 - top / height, wspace=GAP_INCHES / axis)  # fmt: skip
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-def histogram_png(errors: dict[str, np.ndarray]) -> str:
-    """Histograms of per-observation errors on log-spaced bins (log x)."""
-    fig = _figure()
-    ax = fig.add_subplot()
+def histogram_svg(errors: dict[str, np.ndarray]) -> str:
+    """Histograms of per-observation errors on log-spaced bins (log x), dashed lines at the max."""
+    fig = Figure(FIG_WIDTH, FIG_HEIGHT)
+    ax = fig.panel()
     finite = {k: np.asarray(v)[np.isfinite(v)] for k, v in errors.items()}
     pos = np.concatenate([v[v > 0] for v in finite.values()] + [np.zeros(0)])
     lo = max(float(pos.min()), 1e-6) if pos.size else 1e-3
@@ -121,60 +94,57 @@ def histogram_png(errors: dict[str, np.ndarray]) -> str:
     bins = np.geomspace(lo, max(hi, lo * 10), 60)
     for (name, v), color in zip(finite.items(), COLORS[1:], strict=False):
         if v.size:
-            ax.hist(np.clip(v, lo, None), bins=bins, histtype="step", lw=1.6, color=color, label=name)
-            ax.axvline(float(v.max()), color=color, ls="--", lw=1)
-    ax.set_xscale("log")
-    ax.set_xlabel("reprojection error per observation [px] (dashed: max)")
-    ax.set_ylabel("observations")
+            counts, _ = np.histogram(np.clip(v, lo, None), bins=bins)
+            ax.step(bins, counts, color, label=name)
+            ax.vline(float(v.max()), color)
+    ax.set(xscale="log", xlabel="reprojection error per observation [px] (dashed: max)", ylabel="observations")
     ax.legend()
-    return _png(fig)
+    return fig.svg("plot-histogram", "Error per observation")
 
 
-def per_image_png(per_image: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
+def per_image_svg(per_image: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
     """Grouped bars of the max error of every image, one colour per model."""
     ids = sorted({int(i) for ids, _ in per_image.values() for i in ids})
     pos = {i: k for k, i in enumerate(ids)}
     rotated = 15 < len(ids) <= 40  # vertical image_id labels: as tall as the longest is wide
-    bottom = BOTTOM_INCHES - 0.15 + 0.09 * max(len(str(i)) for i in ids) if rotated and ids else BOTTOM_INCHES
-    fig = _figure(max(7.0, min(16.0, 0.12 * len(ids) * len(per_image))), max(3.6, bottom + 2.4), bottom=bottom)
-    ax = fig.add_subplot()
+    extra = max(0.0, text_width(str(max(ids))) - FONT_SIZE) if rotated else 0.0
+    fig = Figure(max(FIG_WIDTH, min(1600.0, 12.0 * len(ids) * len(per_image))), FIG_HEIGHT + extra)
+    ax = fig.panel()
     width = 0.8 / max(1, len(per_image))
     for s, ((name, (img, mx)), color) in enumerate(zip(per_image.items(), COLORS[1:], strict=False)):
         x = np.array([pos[int(i)] for i in img], dtype=float) + (s - (len(per_image) - 1) / 2) * width
-        ax.bar(x, np.nan_to_num(np.asarray(mx, dtype=float), posinf=0.0), width=width, color=color, label=name)
+        ax.bars(x, np.nan_to_num(np.asarray(mx, dtype=float), posinf=0.0), color, width=width, label=name)
+    ax.set(xlim=(-0.6, len(ids) - 0.4), ylabel="max error [px]")
     if len(ids) <= 40:
-        ax.set_xticks(range(len(ids)), [str(i) for i in ids], rotation=90 if rotated else 0)
-        ax.set_xlabel("image_id")
-    else:
-        ax.set_xlabel("images (by image_id)")
-    ax.set_ylabel("max error [px]")
+        ax.set(xticks=(range(len(ids)), [str(i) for i in ids]), rotate_xticks=rotated, xlabel="image_id")
+    else:  # round positions, labelled with the image_id of the bar there
+        ticks = [int(t) for t in nice_ticks(0, len(ids) - 1, 8, integer=True)]
+        ax.set(xticks=(ticks, [str(ids[t]) for t in ticks]), xlabel="images (by image_id)")
     ax.legend()
-    return _png(fig)
+    return fig.svg("plot-per-image", "Max error per image")
 
 
-def convergence_png(
+def convergence_svg(
     history: list[float], optimum: tuple[float, str] | None, global_steps: int = 0
 ) -> str:
-    """Max error per step (log y), global steps then sweeps, with the final value marked."""
-    fig = _figure()
-    ax = fig.add_subplot()
+    """Max error per step (log y when it spans more than 20x), global steps then sweeps, the final value marked."""
+    fig = Figure(FIG_WIDTH, FIG_HEIGHT)
+    ax = fig.panel()
     h = np.asarray(history, dtype=float)
     g = min(max(global_steps, 0), h.size - 1)
     if g:
-        ax.plot(np.arange(g + 1), h[: g + 1], "s-", color=COLORS[0], ms=4,
-                label="max error after global step")  # fmt: skip
-    ax.plot(np.arange(g, h.size), h[g:], "o-", color=COLORS[1], ms=3, label="max error after sweep")
+        ax.line(np.arange(g + 1), h[: g + 1], COLORS[0], marker="s", size=6, label="max error after global step")
+    ax.line(np.arange(g, h.size), h[g:], COLORS[1], marker="o", size=4.5, label="max error after sweep")
     if optimum is not None:
         value, label = optimum
-        ax.axhline(value, color=COLORS[2], ls="--", lw=1.2, label=f"{label}: {value:.4f} px")
-        ax.plot([h.size - 1], [value], "*", color=COLORS[2], ms=12)
+        ax.hline(value, COLORS[2], label=f"{label}: {value:.4f} px")
+        ax.markers([h.size - 1], [value], COLORS[2], "*", size=16)
     fin = h[np.isfinite(h)]
     if fin.size and np.all(fin > 0) and fin.max() > 20 * fin.min():
-        ax.set_yscale("log")
-    ax.set_xlabel("step (0 = start)" if g else "sweep (0 = start)")
-    ax.set_ylabel("max error [px]")
+        ax.set(yscale="log")
+    ax.set(integer_x=True, xlabel="step (0 = start)" if g else "sweep (0 = start)", ylabel="max error [px]")
     ax.legend()
-    return _png(fig)
+    return fig.svg("plot-convergence", "Convergence")
 
 
 def view_basis(ref_points: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -200,11 +170,13 @@ def _subsample(x: np.ndarray, n: int = MAX_PLOT_POINTS) -> np.ndarray:
     return x[np.linspace(0, x.shape[0] - 1, n).astype(int)]
 
 
-def views_png(v: Views) -> str:
-    """Top-down and side view, reference grey and compared blue; cameras as markers."""
+def views_svg(v: Views) -> str:
+    """Top-down and side view, reference grey and compared blue; cameras as markers.
+
+    Both panels have equal scales on their two axes; the figure is as tall as
+    the taller view needs to fill its width (within limits).
+    """
     B = view_basis(v.ref_points, v.up)
-    fig = _figure(11.0, 4.8, top=TITLE_INCHES, ncols=2)
-    axes = fig.subplots(1, 2)
     pts = np.concatenate([v.ref_points, v.points]) @ B.T
     cams = np.concatenate([v.ref_centers, v.centers]) @ B.T
     lo, hi = np.percentile(pts, [1, 99], axis=0) if pts.shape[0] else (np.zeros(3), np.ones(3))
@@ -212,27 +184,25 @@ def views_png(v: Views) -> str:
         lo, hi = np.minimum(lo, cams.min(axis=0)), np.maximum(hi, cams.max(axis=0))
     pad = 0.08 * (hi - lo) + 1e-9
     lo, hi = lo - pad, hi + pad
-    for ax, (a, b), title in zip(axes, ((0, 1), (0, 2)), ("top-down", "side"), strict=True):
+    fig = Figure(VIEWS_WIDTH, None, min_height=150.0, max_height=560.0)
+    for k, ((a, b), title) in enumerate(zip(((0, 1), (0, 2)), ("top-down", "side"), strict=True)):
+        ax = fig.panel()
         for pts, ctr, color, label in (
             (v.ref_points, v.ref_centers, COLORS[0], v.labels[0]),
             (v.points, v.centers, COLORS[1], v.labels[1]),
         ):
             q = _subsample(pts) @ B.T
             ref = color == COLORS[0]
-            ax.scatter(q[:, a], q[:, b], s=6 if ref else 1.2, color=color, alpha=0.45 if ref else 0.7, lw=0,
-                       label=f"{label} points")  # fmt: skip
+            ax.dots(q[:, a], q[:, b], color, size=3.2 if ref else 1.5, opacity=0.45 if ref else 0.7,
+                    label=f"{label} points")  # fmt: skip
             c = ctr @ B.T
-            marker = "^" if color == COLORS[0] else "x"
-            ax.scatter(c[:, a], c[:, b], s=28, color="k" if color == COLORS[0] else COLORS[2],
-                       marker=marker, label=f"{label} cameras")  # fmt: skip
-        ax.set_xlim(lo[a], hi[a])
-        ax.set_ylim(lo[b], hi[b])
-        ax.set_aspect("equal", adjustable="box")
-        ax.set_title(title)
-        ax.set_xlabel("main horizontal axis")
-        ax.set_ylabel("second horizontal axis" if b == 1 else "up")
-    axes[0].legend(loc="best", fontsize=7, markerscale=3)
-    return _png(fig)
+            ax.markers(c[:, a], c[:, b], "#000" if ref else COLORS[2], "^" if ref else "x", size=7,
+                       label=f"{label} cameras")  # fmt: skip
+        ax.set(xlim=(lo[a], hi[a]), ylim=(lo[b], hi[b]), equal=True, title=title, xlabel="main horizontal axis",
+               ylabel="second horizontal axis" if b == 1 else "up")  # fmt: skip
+        if k == 0:
+            ax.legend(size=10)
+    return fig.svg("plot-views", "Cameras and points after alignment")
 
 
 def _fmt(x: Any) -> str:
@@ -284,7 +254,7 @@ h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid 
 table{border-collapse:collapse;margin:.5em 0;font-size:.88em}
 td,th{border:1px solid #ccc;padding:.2em .55em;text-align:right}
 td:first-child,th:first-child{text-align:left}caption{text-align:left;font-weight:bold}
-img.plot{max-width:100%;display:block;margin:.4em 0}p.note{color:#555;font-size:.9em}
+svg.plot{max-width:100%;height:auto;display:block;margin:.4em 0}p.note{color:#555;font-size:.9em}
 """
 
 
@@ -318,19 +288,15 @@ def render(page: Page) -> str:
         ]
     plots = []
     if page.errors:
-        plots.append(("histogram", "Error per observation", histogram_png(page.errors)))
+        plots.append(("Error per observation", histogram_svg(page.errors)))
     if page.per_image:
-        plots.append(("per-image", "Max error per image", per_image_png(page.per_image)))
+        plots.append(("Max error per image", per_image_svg(page.per_image)))
     if page.history:
-        plots.append(("convergence", "Convergence", convergence_png(page.history, page.optimum, page.global_steps)))
+        plots.append(("Convergence", convergence_svg(page.history, page.optimum, page.global_steps)))
     if page.views is not None:
-        plots.append(("views", "Cameras and points after alignment", views_png(page.views)))
-    for pid, caption, data in plots:
-        parts += [
-            f"<h2>{html.escape(caption)}</h2>",
-            f'<img class="plot" id="plot-{pid}" alt="{html.escape(caption)}" '
-            f'src="data:image/png;base64,{data}">',
-        ]
+        plots.append(("Cameras and points after alignment", views_svg(page.views)))
+    for caption, svg in plots:
+        parts += [f"<h2>{html.escape(caption)}</h2>", svg]
     for caption, head, rows in page.tables:
         parts += [f"<h2>{html.escape(caption)}</h2>", _table(head, rows)]
     if page.images:

@@ -6,8 +6,8 @@
 - :func:`solve_extras`: what ``krot-colmap solve`` writes besides the model and
   ``report.json`` (``report.html``, ``compare.ply``, overlays, ``ba/``).
 
-pycolmap, open3d, cv2 and matplotlib stay behind :mod:`colmap_io`,
-:mod:`bundle`, :mod:`compare`, :mod:`overlays` and :mod:`html_report`.
+pycolmap, open3d and cv2 stay behind :mod:`colmap_io`, :mod:`bundle`,
+:mod:`compare` and :mod:`overlays`; :mod:`html_report` draws its plots as SVG.
 """
 
 from __future__ import annotations

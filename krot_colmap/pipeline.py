@@ -24,7 +24,6 @@ from .colmap_io import (
 )
 from .evaluate import error_stats, format_table
 from .init import repair_depths
-from .model_report import solve_extras
 from .options import SolverOptions
 from .output import atomic_folder, check_output
 from .partition import align_by_part, initial_by_part, plan_parts, solve_by_part
@@ -184,6 +183,8 @@ def solve_model(
         step("writing the model")
         write_model(out_rec, tmp, text=opts.text)
         if opts.extras:
+            from .model_report import solve_extras  # not needed by --json-only
+
             report.update(
                 solve_extras(
                     tmp, rec, ex, t, X, out_rec, report, norm=norm, images=opts.images,

@@ -1,6 +1,9 @@
-"""The open3d comparison: known similarities, zero distances, far points, the PLY."""
+"""The open3d comparison: known similarities, zero distances, far points, the PLY, the import."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -98,3 +101,23 @@ def test_ply_holds_both_clouds_grey_and_coloured(scene, tmp_path):
     assert len({tuple(x) for x in rgb[len(X) :]}) > 10  # coloured by distance
     assert vmax == pytest.approx(np.percentile(c.point_distances, 95))
     assert np.allclose(np.stack([v["x"], v["y"], v["z"]], axis=1)[: len(X)], X)
+
+
+def test_open3d_loads_without_its_visualization_until_asked(tmp_path):
+    # a fresh interpreter: this one may hold open3d already
+    code = """
+import sys
+import numpy as np
+from krot_colmap.compare import compare
+x = np.random.default_rng(0).normal(size=(50, 3))
+c = compare(2 * x + 1, x, x[:4] * 2 + 1, x[:4])
+assert c.summary["robust"]["scale"] > 0
+assert "dash" not in sys.modules and "plotly" not in sys.modules, "visualization was loaded"
+import open3d as o3d
+assert callable(o3d.visualization.draw_plotly) and o3d.visualization.Visualizer
+import open3d.visualization.gui
+assert "dash" in sys.modules
+print("ok")
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", run.stderr[-2000:]

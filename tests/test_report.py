@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import base64
 import json
 import re
 import shutil
+import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -18,11 +18,11 @@ from krot_colmap.model_report import per_image_stats, per_track_length_stats, re
 from krot_colmap.problem import build_problem
 
 PLOTS = ("histogram", "per-image", "convergence", "views")
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SVG = "{http://www.w3.org/2000/svg}"
 
 
 class _Checker(HTMLParser):
-    """Strict enough: balanced non-void tags, a doctype, the embedded images."""
+    """Strict enough: balanced non-void tags, a doctype, the images and inline SVGs."""
 
     VOID = {"meta", "img", "br", "hr", "link", "input"}
 
@@ -32,6 +32,7 @@ class _Checker(HTMLParser):
         self.errors: list[str] = []
         self.doctype = False
         self.images: dict[str, str] = {}
+        self.svgs: list[str] = []
         self.links: list[str] = []
 
     def handle_decl(self, decl):
@@ -41,6 +42,8 @@ class _Checker(HTMLParser):
         a = dict(attrs)
         if tag == "img":
             self.images[a.get("id", "")] = a.get("src", "")
+        if tag == "svg":
+            self.svgs.append(a.get("id", ""))
         if tag == "a":
             self.links.append(a.get("href", ""))
         if tag not in self.VOID:
@@ -71,18 +74,85 @@ def solved(tmp_path_factory):
     return out, json.loads((out / "report.json").read_text())
 
 
+def plot_svgs(text: str) -> dict[str, ET.Element]:
+    """The page's inline ``<svg id="plot-...">`` figures, each parsed as XML on its own."""
+    return {  # well-formed XML, or a ParseError
+        m.group(1): ET.fromstring(m.group(0))
+        for m in re.finditer(r'<svg\b[^>]*\bid="plot-([\w-]+)".*?</svg>', text, re.S)
+    }
+
+
+def _texts(svg: ET.Element) -> list[str]:
+    return ["".join(t.itertext()) for t in svg.iter(f"{SVG}text")]
+
+
+def _d(svg: ET.Element, **attrs) -> list[str]:
+    """Path data of the paths with these attributes."""
+    return [p.get("d", "") for p in svg.iter(f"{SVG}path") if all(p.get(k) == v for k, v in attrs.items())]
+
+
+def check_svg(svg: ET.Element, xlabel: str, ylabel: str) -> list[str]:
+    """Size, background, frame and axis labels of one figure; its texts."""
+    assert svg.tag == f"{SVG}svg"
+    w, h = float(svg.get("width")), float(svg.get("height"))
+    assert 600 <= w <= 1600 and 150 <= h <= 600, (w, h)
+    assert svg.get("viewBox") == f"0 0 {svg.get('width')} {svg.get('height')}"
+    texts = _texts(svg)
+    assert xlabel in texts and ylabel in texts, texts
+    numbers = [t for t in texts if re.fullmatch(r"-?\d+(\.\d+)?", t)]
+    assert len(numbers) >= 4, texts  # tick labels on both axes
+    assert svg.findall(f".//{SVG}clipPath"), "no clip path around the data"
+    return texts
+
+
 def test_html_is_valid_and_has_every_plot(solved):
     out, report = solved
     text = (out / "report.html").read_text(encoding="utf-8")
     c = check_html(text)
-    for name in PLOTS:
-        src = c.images.get(f"plot-{name}", "")
-        assert src.startswith("data:image/png;base64,"), name
-        png = base64.b64decode(src.split(",", 1)[1], validate=True)
-        assert png.startswith(PNG_MAGIC) and len(png) > 5000, name
+    assert not c.images, "plots are inline SVG, not images"
+    assert c.svgs == [f"plot-{name}" for name in PLOTS]
+    svgs = plot_svgs(text)
+    assert list(svgs) == list(PLOTS)
     assert f"{report['before']['max_px']:.4f}" in text and f"{report['after']['max_px']:.4f}" in text
-    assert "certified optimum" in text
     assert "compare.ply" in c.links
+
+    hist = svgs["histogram"]
+    texts = check_svg(hist, "reprojection error per observation [px] (dashed: max)", "observations")
+    assert {"before (input)", "after (solved)"} <= set(texts)
+    for color in ("#1f77b4", "#d62728"):  # a step outline per model (60 bins), a dashed line at its max
+        assert any(d.count("L") >= 100 for d in _d(hist, stroke=color, fill="none")), color
+        assert any(d.count("V") == 1 for d in _d(hist, stroke=color, **{"stroke-dasharray": "5 3"})), color
+    assert any(t in texts for t in ("0.01", "0.1", "1")), "log x: ticks at powers of ten"
+
+    bars = svgs["per-image"]
+    texts = check_svg(bars, "image_id", "max error [px]")
+    n_images = report["counts"]["images"]
+    for color in ("#1f77b4", "#d62728"):
+        (d,) = _d(bars, fill=color, stroke="none")
+        assert d.count("z") == n_images, color  # one bar per image and model
+    assert [str(i) for i in range(1, n_images + 1)] == [t for t in texts if t.isdigit() and int(t) <= n_images][:n_images]
+
+    conv = svgs["convergence"]
+    texts = check_svg(conv, "step (0 = start)" if report["solver"]["global_steps"] else "sweep (0 = start)",
+                      "max error [px]")  # fmt: skip
+    assert f"certified optimum: {report['after']['max_px']:.4f} px" in texts
+    history = report["solver"]["history"]
+    line = [d for d in _d(conv, stroke="#1f77b4", fill="none") if d.startswith("M")]
+    assert line and line[0].count("L") == len(history) - 1 - report["solver"]["global_steps"]
+
+    views = svgs["views"]
+    check_svg(views, "main horizontal axis", "up")
+    texts = _texts(views)
+    assert {"top-down", "side", "second horizontal axis", "original points", "solved cameras"} <= set(texts)
+    assert len(views.findall(f".//{SVG}clipPath")) == 2
+    dots = _d(views, **{"stroke-linecap": "round"})
+    assert len(dots) == 4 and all(d.count("M") > 10 for d in dots)  # two clouds in two panels
+
+
+def test_svg_ids_are_unique_on_the_page(solved):
+    out, _ = solved
+    ids = re.findall(r'\bid="([^"]+)"', (out / "report.html").read_text(encoding="utf-8"))
+    assert len(ids) == len(set(ids)) > len(PLOTS)
 
 
 def test_report_json_keeps_old_keys_and_adds_compare(solved):
@@ -162,14 +232,15 @@ def test_per_image_and_per_track_length_stats():
     assert t["3"]["n_points"] == 1 and t["3"]["max_px"] == 2.0 and t["3"]["n_behind"] == 1
 
 
-def test_only_one_module_imports_open3d_cv2_matplotlib():
-    owners = {"open3d": "compare.py", "cv2": "overlays.py", "matplotlib": "html_report.py"}
+def test_only_one_module_imports_open3d_cv2_and_none_matplotlib():
+    owners = {"open3d": "compare.py", "cv2": "overlays.py"}
     for path in sorted((ROOT / "krot_colmap").rglob("*.py")):
         text = path.read_text()
         for module, owner in owners.items():
             if re.search(rf"^\s*(import|from)\s+{module}\b", text, re.M):
                 assert path.name == owner, f"{path.name} imports {module}"
-    for module in ("open3d", "cv2", "matplotlib"):  # and only lazily, inside functions
+        assert not re.search(r"^\s*(import|from)\s+matplotlib\b", text, re.M), f"{path.name} imports matplotlib"
+    for module in ("open3d", "cv2"):  # and only lazily, inside functions
         owner = ROOT / "krot_colmap" / owners[module]
         assert not re.search(rf"^(import|from)\s+{module}\b", owner.read_text(), re.M)
 
