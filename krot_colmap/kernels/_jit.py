@@ -12,7 +12,10 @@ import os
 
 # OpenMP threads that spin-wait between parallel regions starve each other when
 # the cores are shared (a busy laptop, CI): a 0.03 ms kernel took 7 ms there.
+# Sleeping at once costs a wake-up per region instead (78 us for an empty 2-thread
+# region, 1.8 us with a short spin): spin about 0.1 ms, then sleep.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("GOMP_SPINCOUNT", "100000")
 
 import numba  # noqa: E402
 

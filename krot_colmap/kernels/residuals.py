@@ -90,17 +90,17 @@ def _error(R, focal, uv, obs_image, obs_point, t, X, norm, i):
     return np.inf
 
 
-@jit
+@pjit
 def reprojection_errors_at(R, focal, uv, obs_image, obs_point, t, X, norm, idx, out):
     """Update ``out[idx]`` with the errors of observations ``idx`` (others untouched).
 
     Parameters
     ----------
     R, focal, uv, obs_image, obs_point, t, X, norm : as in :func:`reprojection_errors`.
-    idx : (m,) int64 observation indices.
+    idx : (m,) int64 distinct observation indices.
     out : (n_obs,) float64, written at ``idx``.
     """
-    for r in range(idx.shape[0]):
+    for r in prange(idx.shape[0]):  # idx holds no repeats: one writer per entry
         out[idx[r]] = _error(R, focal, uv, obs_image, obs_point, t, X, norm, idx[r])
 
 
