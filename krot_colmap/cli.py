@@ -329,6 +329,34 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
+class _NoScipy:
+    """A meta-path finder that refuses every ``scipy`` module."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name == "scipy" or name.startswith("scipy."):
+            raise ImportError(f"{name} is not probed by the krot-colmap command")
+        return None
+
+
+def _numba_without_blas_probe() -> None:
+    """Load numba's array support without its probe for scipy's BLAS.
+
+    ``numba.np.arraymath`` imports ``scipy.linalg.cython_blas`` at import time
+    to learn whether ``np.dot`` can be compiled: 0.19 s when scipy is installed,
+    for nothing here (no kernel of this package calls BLAS).  With scipy refused
+    while that module loads, numba records "no BLAS" and goes on; scipy imports
+    normally afterwards.  Only in the command's own process (:func:`entrypoint`).
+    """
+    if "numba.np.arraymath" in sys.modules:
+        return
+    sys.meta_path.insert(0, _NoScipy)
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        sys.meta_path.remove(_NoScipy)
+
+
 def entrypoint() -> None:
     """``krot-colmap`` and ``python -m krot_colmap``: one command, then the process ends.
 
@@ -342,6 +370,7 @@ def entrypoint() -> None:
     import gc
 
     gc.set_threshold(10_000, 10, 10)
+    _numba_without_blas_probe()
     code = main()
     gc.freeze()  # nothing is left to collect: exit without a last pass over every object
     sys.exit(code)

@@ -176,3 +176,25 @@ def test_help_lists_options():
     )
     for flag in ("--norm", "--init", "--threads", "--text", "--overwrite", "--no-align", "--global-steps"):
         assert flag in proc.stdout
+
+
+def test_command_skips_numba_blas_probe_and_scipy_still_imports():
+    """The command's process loads numba without probing scipy's BLAS; kernels
+    run, and scipy imports normally afterwards."""
+    code = (
+        "from krot_colmap.cli import _numba_without_blas_probe\n"
+        "_numba_without_blas_probe()\n"
+        "import numba.np.arraymath as am, sys\n"
+        "assert not am._HAVE_BLAS\n"
+        "assert not any(m == 'scipy' or m.startswith('scipy.') for m in sys.modules)\n"
+        "import numpy as np\n"
+        "from krot_colmap.kernels.residuals import depths\n"
+        "out = np.empty(1)\n"
+        "depths(np.eye(3)[None], np.zeros(1, np.int64), np.zeros(1, np.int64), np.array([[0.0, 0.0, 2.0]]),"
+        " np.array([[0.0, 0.0, 1.0]]), out)\n"
+        "assert out[0] == 3.0\n"
+        "import scipy.linalg\n"
+        "print('ok')\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
