@@ -47,12 +47,19 @@ def max_along(u0, u1, z, w, n, norm, alpha):
 @jit
 def _max_piece(u0, u1, z, w, n, norm, alpha):
     """Like :func:`max_along`, plus the maximal piece ``(i, q)``."""
+    return max_piece_in(u0, u1, z, w, 0, n, norm, alpha)
+
+
+@jit
+def max_piece_in(u0, u1, z, w, start, stop, norm, alpha):
+    """:func:`_max_piece` over the residuals ``start <= i < stop``; ties go to
+    the larger slope, then to the first piece."""
     fmax = -np.inf
     smax = 0.0
     imax = -1
     qmax = 0
     P = num_pieces(norm)
-    for i in range(n):
+    for i in range(start, stop):
         den = z[i] + alpha * w[i]
         if den <= 0.0:
             return np.inf, np.inf, -1, 0

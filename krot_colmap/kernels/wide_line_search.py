@@ -18,8 +18,8 @@ import numpy as np
 from numba import prange
 
 from ._jit import jit, pjit
-from .line_search import _piece, refine
-from .residuals import norm_value, num_pieces
+from .line_search import max_piece_in, refine
+from .residuals import norm_value
 
 
 @pjit
@@ -37,31 +37,9 @@ def _max_piece_chunked(u0, u1, z, w, n, norm, alpha, n_chunks, cf, cs, ci, cq):
     (f, slope, i, q) : the max, its slope and piece; ``(inf, inf, -1, 0)`` when
     a depth is not positive.
     """
-    P = num_pieces(norm)
     size = (n + n_chunks - 1) // n_chunks
     for c in prange(n_chunks):
-        fmax = -np.inf
-        smax = 0.0
-        imax = -1
-        qmax = 0
-        for i in range(c * size, min(n, (c + 1) * size)):
-            if z[i] + alpha * w[i] <= 0.0:
-                fmax = np.inf
-                smax = np.inf
-                imax = -1
-                qmax = 0
-                break
-            for q in range(P):
-                val, slope = _piece(u0, u1, z, w, norm, i, q, alpha)
-                if val > fmax or (val == fmax and slope > smax):
-                    fmax = val
-                    smax = slope
-                    imax = i
-                    qmax = q
-        cf[c] = fmax
-        cs[c] = smax
-        ci[c] = imax
-        cq[c] = qmax
+        cf[c], cs[c], ci[c], cq[c] = max_piece_in(u0, u1, z, w, c * size, min(n, (c + 1) * size), norm, alpha)
     # in chunk order, with the scan's tie rule: the serial result
     best_f = -np.inf
     best_s = 0.0
