@@ -53,31 +53,39 @@ def linear_start(A, b, c, d, n, x, norm):
     pixels at the current depths): a 3x3 solve that lands near the optimum from
     a poor start.  Returns the max residual at the (possibly new) ``x``.
     """
-    N = np.zeros((3, 3))
-    r = np.zeros(3)
+    # normal equations N y = r, N symmetric (scalars: no allocation per point)
+    n00 = n01 = n02 = n11 = n12 = n22 = 0.0
+    r0 = r1 = r2 = 0.0
     for i in range(n):
         z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
         w = 1.0 / (z * z) if z > 0.0 else 0.0
-        for a in range(3):
-            r[a] -= w * (A[i, 0, a] * b[i, 0] + A[i, 1, a] * b[i, 1])
-            for e in range(3):
-                N[a, e] += w * (A[i, 0, a] * A[i, 0, e] + A[i, 1, a] * A[i, 1, e])
+        a0, a1, a2 = A[i, 0, 0], A[i, 0, 1], A[i, 0, 2]
+        e0, e1, e2 = A[i, 1, 0], A[i, 1, 1], A[i, 1, 2]
+        r0 -= w * (a0 * b[i, 0] + e0 * b[i, 1])
+        r1 -= w * (a1 * b[i, 0] + e1 * b[i, 1])
+        r2 -= w * (a2 * b[i, 0] + e2 * b[i, 1])
+        n00 += w * (a0 * a0 + e0 * e0)
+        n01 += w * (a0 * a1 + e0 * e1)
+        n02 += w * (a0 * a2 + e0 * e2)
+        n11 += w * (a1 * a1 + e1 * e1)
+        n12 += w * (a1 * a2 + e1 * e2)
+        n22 += w * (a2 * a2 + e2 * e2)
     f = _max_residual(A, b, c, d, n, x, norm)
     # Cramer's rule; a singular system keeps the start
-    c00 = N[1, 1] * N[2, 2] - N[1, 2] * N[2, 1]
-    c01 = N[1, 2] * N[2, 0] - N[1, 0] * N[2, 2]
-    c02 = N[1, 0] * N[2, 1] - N[1, 1] * N[2, 0]
-    det = N[0, 0] * c00 + N[0, 1] * c01 + N[0, 2] * c02
-    scale = abs(N[0, 0] * N[1, 1] * N[2, 2]) + 1e-300
+    c00 = n11 * n22 - n12 * n12
+    c01 = n12 * n02 - n01 * n22
+    c02 = n01 * n12 - n11 * n02
+    det = n00 * c00 + n01 * c01 + n02 * c02
+    scale = abs(n00 * n11 * n22) + 1e-300
     if not abs(det) > 1e-12 * scale:
         return f
+    y0 = (r0 * c00 + n01 * (r2 * n12 - r1 * n22) + n02 * (r1 * n12 - r2 * n11)) / det
+    y1 = (n00 * (r1 * n22 - r2 * n12) + r0 * c01 + n02 * (r2 * n01 - r1 * n02)) / det
+    y2 = (n00 * (r2 * n11 - r1 * n12) + n01 * (r1 * n02 - r2 * n01) + r0 * c02) / det
     y = np.empty(3)
-    y[0] = (r[0] * c00 + N[0, 1] * (r[2] * N[1, 2] - r[1] * N[2, 2])
-            + N[0, 2] * (r[1] * N[2, 1] - r[2] * N[1, 1])) / det  # fmt: skip
-    y[1] = (N[0, 0] * (r[1] * N[2, 2] - r[2] * N[1, 2]) + r[0] * c01
-            + N[0, 2] * (r[2] * N[1, 0] - r[1] * N[2, 0])) / det  # fmt: skip
-    y[2] = (N[0, 0] * (r[2] * N[1, 1] - r[1] * N[2, 1])
-            + N[0, 1] * (r[1] * N[2, 0] - r[2] * N[1, 0]) + r[0] * c02) / det  # fmt: skip
+    y[0] = y0
+    y[1] = y1
+    y[2] = y2
     f_y = _max_residual(A, b, c, d, n, y, norm)
     if f_y < f:
         x[0] = y[0]
@@ -197,9 +205,9 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         alpha_hint = alpha
         f = f_new
         steps += 1
-        if steps >= 3:
+        if steps >= 4:
             # PARTAN: search along x_k - x_{k-2}, the valley the MEB steps zigzag in
-            # (from step 3: most sub-problems end in the KKT polish at step 2)
+            # (from step 4: most sub-problems end in the KKT polish at step 2 or 4)
             v0 = x[0] - xp2[0]
             v1 = x[1] - xp2[1]
             v2 = x[2] - xp2[2]
