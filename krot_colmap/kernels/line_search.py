@@ -142,6 +142,16 @@ def _stationary(u0, u1, z, w, norm, i, q, lo, hi, rel_tol):
 
 
 @jit
+def depth_limit(z, w, n):
+    """The largest step keeping every depth ``z + alpha w`` positive (``inf`` if none falls)."""
+    alpha_max = np.inf
+    for i in range(n):
+        if w[i] < 0.0:
+            alpha_max = min(alpha_max, -z[i] / w[i])
+    return alpha_max
+
+
+@jit
 def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     """Minimise ``f(alpha)`` over ``alpha >= 0`` (see :func:`max_along`).
 
@@ -160,10 +170,7 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
     evals = 1
     if not (s0 < 0.0) or f0 <= 0.0:
         return 0.0, f0, evals
-    alpha_max = np.inf
-    for i in range(n):
-        if w[i] < 0.0:
-            alpha_max = min(alpha_max, -z[i] / w[i])
+    alpha_max = depth_limit(z, w, n)
     hi = alpha_hint if alpha_hint > 0.0 else f0 / (-s0)
     if hi >= alpha_max:
         hi = 0.5 * alpha_max

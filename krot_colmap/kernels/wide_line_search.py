@@ -18,7 +18,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import jit, pjit
-from .line_search import max_piece_in, refine
+from .line_search import depth_limit, max_piece_in, refine
 from .residuals import norm_value
 
 
@@ -150,10 +150,7 @@ def line_search_wide(u0, u1, z, w, n, norm, rel_tol, max_iter, n_chunks):
     evals = 1
     if not (s0 < 0.0) or f0 <= 0.0:
         return 0.0, f0, evals
-    alpha_max = np.inf
-    for i in range(n):
-        if w[i] < 0.0:
-            alpha_max = min(alpha_max, -z[i] / w[i])
+    alpha_max = depth_limit(z, w, n)
     hi = f0 / (-s0)
     if hi >= alpha_max:
         hi = 0.5 * alpha_max
