@@ -126,6 +126,8 @@ class _Joint:
         self.tag = 0
 
     def min_norm(self, t, X, err, eps):
+        """The certificate's min-norm point on the pieces within ``eps`` of the max:
+        ``(obs, grad, weights, ||m||, max error)``."""
         p = self.p
         f = float(err.max())
         cand = np.flatnonzero(err >= f * (1.0 - eps))
@@ -147,7 +149,7 @@ class _Joint:
         order = np.argsort(obs, kind="stable")
         self.last_obs = obs[order]
         self.last_weights = weights[order]
-        return obs, grad, weights, mnorm
+        return obs, grad, weights, mnorm, f
 
     def step(self, t, X, err, eps, tol):
         """One joint step in place unless certified; returns (min-norm residual, moved?).
@@ -155,7 +157,7 @@ class _Joint:
         ``err`` is updated in place at the observations the step moves.
         """
         p = self.p
-        obs, grad, weights, mnorm = self.min_norm(t, X, err, eps)
+        obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps)
         if obs.size == 0 or mnorm <= tol:
             return mnorm, False
         dt = np.zeros_like(t)
@@ -176,7 +178,6 @@ class _Joint:
         )  # fmt: skip
         if not alpha > 0.0 or not np.isfinite(f_new):
             return mnorm, False
-        f_old = float(err.max())
         t += alpha * dt
         X += alpha * dX
         reprojection_errors_at(
@@ -272,7 +273,7 @@ def solve(
             progress(sweep, f)
         if done:
             break
-    _, _, _, mnorm = joint.min_norm(t, X, err, opts.cert_eps)
+    mnorm = joint.min_norm(t, X, err, opts.cert_eps)[3]
     result.errors = err
     result.stationarity = float(mnorm)
     result.certified = bool(mnorm <= opts.cert_tol or float(err.max()) <= opts.zero_px)

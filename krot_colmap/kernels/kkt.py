@@ -159,6 +159,14 @@ def _max_outside(A, b, c, d, n, x, norm, act, m, P):
 
 
 @jit
+def _add(act, lam, m, piece):
+    """Append ``piece`` to the active set ``act[:m]`` with multiplier 0; returns the new size."""
+    act[m] = piece
+    lam[m] = 0.0
+    return m + 1
+
+
+@jit
 def _drop(act, lam, m, k):
     """Remove entry ``k`` of the active set ``act[:m]``, renormalise the
     multipliers to sum 1; returns the new size."""
@@ -285,9 +293,7 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
             elif m < MAX_ACTIVE and step <= ADD_BAND * scale:
                 f_all, f_in, f_out, arg = _max_outside(A, b, c, d, n, xn, norm, act, m, P)
                 if f_out > gam * (1.0 + 1e-9):
-                    act[m] = arg
-                    lam[m] = 0.0
-                    m += 1
+                    m = _add(act, lam, m, arg)
                     prev = np.inf
             continue
         f_all, f_in, f_out, arg = _max_outside(A, b, c, d, n, xn, norm, act, m, P)
@@ -305,9 +311,7 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
         if f_out > gam * (1.0 + 1e-12):
             if m == MAX_ACTIVE:
                 return np.nan, steps
-            act[m] = arg
-            lam[m] = 0.0
-            m += 1
+            m = _add(act, lam, m, arg)
             prev = np.inf
             continue
         if not f_all <= f:
