@@ -6,8 +6,9 @@ piece_i(alpha)`` is split into contiguous chunks, one per thread, whose partial
 maxima are combined in chunk order with the serial scan's tie rule, so the
 result is the serial one bit for bit.  Once the minimum is bracketed in
 ``[lo, hi]``, only the observations that can be the max somewhere on the
-bracket are kept (:func:`_keep_mask`; typically a handful), and the bracket is
-refined over those alone by the serial :func:`refine`.
+bracket are kept (:func:`_keep_mask`), and the bracket is refined over those
+alone by the serial :func:`refine`.  The bound behind that choice is loose: on
+Tower's joint steps it keeps a median 7,168 of 8,424 moved observations.
 """
 
 from __future__ import annotations
