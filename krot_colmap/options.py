@@ -25,7 +25,12 @@ class SolverOptions:
     joint_eps : widest relative band of the joint steps' active set; the band
         narrows by 4x whenever its min-norm point is zero or a step fails,
         down to ``cert_eps``.
-    max_active : cap on the pieces in a joint step (the largest are kept).
+    band_pieces : soft cap on the pieces in a joint step: a band holding more
+        narrows by 4x (not below ``cert_eps``) until it holds at most this many.
+        The min-norm point costs about the cube of its pieces; on large scenes
+        the errors crowd at the max, and a 0.2 % band holds thousands.
+    max_active : hard cap on the pieces in a joint step (the largest are kept);
+        a truncated band lets the pieces just below it stop every step.
     inexact : the sub-problems of a sweep are solved to an active-set
         tolerance of ``inexact`` times the previous sweep's relative decrease
         of the max error (between 1e-7 and 1e-2): loose while the sweeps make
@@ -49,7 +54,8 @@ class SolverOptions:
     cert_tol: float = 4e-5
     zero_px: float = 1e-7
     joint_eps: float = 2e-3
-    max_active: int = 400
+    band_pieces: int = 600
+    max_active: int = 4000
     inexact: float = 0.1
     extrapolate: bool = True
     global_steps: int = 8

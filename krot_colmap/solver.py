@@ -115,11 +115,13 @@ def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
 class _Joint:
     """Joint steps and the certificate over the whole problem."""
 
-    def __init__(self, problem: Problem, norm: int, fixed_image: int, max_active: int):
+    def __init__(self, problem: Problem, norm: int, fixed_image: int, opts: SolverOptions):
         self.p = problem
         self.norm = norm
         self.fixed = fixed_image
-        self.max_active = max_active
+        self.max_active = opts.max_active
+        self.band_pieces = opts.band_pieces
+        self.eps_floor = opts.cert_eps
         self.last_obs = np.empty(0, dtype=np.int64)
         self.last_weights = np.empty(0)
         self.stamp = np.zeros(problem.n_obs, dtype=np.int64)  # scratch of moved_observations
@@ -131,6 +133,9 @@ class _Joint:
         p = self.p
         f = float(err.max())
         cand = np.flatnonzero(err >= f * (1.0 - eps))
+        while cand.size > self.band_pieces and eps > self.eps_floor:
+            eps = max(self.eps_floor, eps / 4.0)
+            cand = cand[err[cand] >= f * (1.0 - eps)]
         if cand.size > self.max_active:
             cand = cand[np.argsort(err[cand])[::-1][: self.max_active]]
         obs, grad, _ = active_gradients(
@@ -220,7 +225,7 @@ def solve(
         p, t, X, opts.norm, max_steps=opts.global_steps, min_gain=opts.global_gain
     )
     fixed = 0  # gauge image of the joint steps; the sweeps resect every image
-    joint = _Joint(p, norm, fixed, opts.max_active)
+    joint = _Joint(p, norm, fixed, opts)
     f_pts = np.empty(p.n_points)
     it_pts = np.empty(p.n_points, dtype=np.int64)
     f_cam = np.empty(p.n_images)

@@ -402,6 +402,7 @@ def sweep_profile(problem, t0, X0, n_sweeps=3):
     from krot_colmap.kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
     from krot_colmap.kernels.residuals import NORM_CODES
     from krot_colmap.kernels.subproblems import intersect_points, resect_translations
+    from krot_colmap.options import SolverOptions
     from krot_colmap.solver import _Joint, _normalise_scale, residuals
 
     p = problem
@@ -433,7 +434,7 @@ def sweep_profile(problem, t0, X0, n_sweeps=3):
         valid = i_c[1:]
         iters["camera_mean"].append(float(valid.mean()))
         iters["camera_max"].append(int(valid.max()))
-    joint = _Joint(p, NORM_CODES["2"], 0, 400)
+    joint = _Joint(p, NORM_CODES["2"], 0, SolverOptions())
     a = time.perf_counter()
     joint.min_norm(t, X, err, 5e-4)
     b = time.perf_counter()

@@ -34,6 +34,7 @@ def test_benchmark_quick_writes_json_and_markdown(tmp_path):
     tw = res["tower"]
     assert tw["reference"]["value_px"] > 0 and tw["reference"]["source"]
     assert set(tw["paper_init"]) >= {"1"}
+    assert "error" not in tw["profile"], tw["profile"]  # it uses private solver API
     assert set(tw["peers"]) == {"convex_bisection", "glomap_positioner", "bundle_adjustment"}
     for name, peer in tw["peers"].items():
         assert "error" not in peer, (name, peer)

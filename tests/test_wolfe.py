@@ -99,21 +99,88 @@ def test_factor_updates_match_a_fresh_cholesky():
     k = 12
     V = rng.standard_normal((k, 20))
     gram = V @ V.T
-    R = np.zeros((k + 1, k + 1))
-    corral = np.arange(k, dtype=np.int64)
+    L = np.zeros((k + 1, k + 1))
     for s in range(k):
-        assert wolfe._chol_add(R, s, gram, corral, s)
+        assert wolfe._chol_add(L, s, np.ascontiguousarray(gram[:s, s]), gram[s, s])
     keep = list(range(k))
-    for pos in (5, 0, 7, 3):
-        wolfe._chol_delete(R, len(keep), pos)
+    for pos in (5, 0, 7, 3, len(keep) - 5):
+        wolfe._chol_delete(L, len(keep), pos)
         del keep[pos]
         s = len(keep)
         M = 1.0 + gram[np.ix_(keep, keep)]
-        U = np.triu(R[:s, :s])
-        np.testing.assert_allclose(U.T @ U, M, atol=1e-10)
+        low = np.tril(L[:s, :s])
+        np.testing.assert_allclose(low @ low.T, M, atol=1e-10)
         # affine weights solve M y = e up to scale
         mu = np.empty(k + 1)
         tmp = np.empty(k + 1)
-        wolfe._affine(R, s, mu, tmp)
+        wolfe._affine(L, s, mu, tmp)
         y = np.linalg.solve(M, np.ones(s))
         np.testing.assert_allclose(mu[:s], y / y.sum(), atol=1e-10)
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_sparse_front_end_matches_the_gram_front_end(case):
+    """The joint-gradient front end (no Gram matrix) finds the dense one's point."""
+    rng = np.random.default_rng(50 + case)
+    k = [30, 150, 300, 220][case]
+    n_images = max(2, k // [4, 8, 20, 2][case])
+    n_points = max(2, k // [1, 2, 3, 6][case])
+    img = rng.integers(0, n_images, k)
+    pt = rng.integers(0, n_points, k)
+    grad = rng.standard_normal((k, 6))
+    grad[:, :3] += [1.5, 0.0, 0.0, 0.7][case]
+    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+    V = np.zeros((k, 3 * (n_images + n_points)))
+    for a in range(k):
+        V[a, 3 * img[a] : 3 * img[a] + 3] = grad[a, :3]
+        V[a, 3 * (n_images + pt[a]) : 3 * (n_images + pt[a]) + 3] = grad[a, 3:]
+    gram = np.ascontiguousarray(V @ V.T)
+    w_d = np.empty(k)
+    sq_d = wolfe.min_norm_point_chol(gram, k, w_d, 50 + 5 * k, np.zeros(k))
+    w_s = np.empty(k)
+    none = np.empty((0, 0))
+    sq_s = wolfe.min_norm_point_sparse(grad, img, pt, n_images, n_points, w_s, 50 + 5 * k, np.zeros(k), none)
+    assert np.all(w_s >= 0.0) and abs(w_s.sum() - 1.0) < 1e-12
+    assert sq_s == pytest.approx(float(np.sum((V.T @ w_s) ** 2)), abs=1e-12)
+    assert sq_s == pytest.approx(sq_d, rel=1e-8, abs=1e-12)
+    np.testing.assert_allclose(V.T @ w_s, V.T @ w_d, atol=1e-6)
+    _, sq_ref = _qp_min_norm(gram)
+    assert sq_s <= sq_ref + 1e-8 * max(sq_ref, 1e-6) + 1e-10
+    # a warm start from the answer stays there
+    w_w = np.empty(k)
+    sq_w = wolfe.min_norm_point_sparse(grad, img, pt, n_images, n_points, w_w, 50 + 5 * k, w_s, none)
+    assert sq_w == pytest.approx(sq_s, rel=1e-8, abs=1e-12)
+
+
+def test_a_lapack_factor_of_the_warm_corral_gives_the_same_point():
+    rng = np.random.default_rng(11)
+    k = 400
+    img = rng.integers(0, 40, k)
+    pt = rng.integers(0, 150, k)
+    grad = rng.standard_normal((k, 6))
+    grad[:, 0] += 0.8
+    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+    none = np.empty((0, 0))
+    w_cold = np.empty(k)
+    sq_cold = wolfe.min_norm_point_sparse(grad, img, pt, 40, 150, w_cold, 50 + 5 * k, np.zeros(k), none)
+    # the next step: moved vectors, warm from the last weights (plus some extra ones)
+    grad2 = grad + 1e-3 * rng.standard_normal(grad.shape)
+    grad2 /= np.linalg.norm(grad2, axis=1, keepdims=True)
+    init = w_cold.copy()
+    init[rng.integers(0, k, 30)] += 1e-3
+    warm = np.flatnonzero(init > 0.0)
+    assert warm.size > 64
+    M = wolfe.joint_gram(grad2, img, pt, warm)
+    V = np.zeros((k, 3 * 190))
+    for a in range(k):
+        V[a, 3 * img[a] : 3 * img[a] + 3] = grad2[a, :3]
+        V[a, 3 * (40 + pt[a]) : 3 * (40 + pt[a]) + 3] = grad2[a, 3:]
+    np.testing.assert_allclose(M, 1.0 + (V @ V.T)[np.ix_(warm, warm)], atol=1e-14)
+    factor = np.linalg.cholesky(M)
+    w_a = np.empty(k)
+    w_b = np.empty(k)
+    sq_a = wolfe.min_norm_point_sparse(grad2, img, pt, 40, 150, w_a, 50 + 5 * k, init, none)
+    sq_b = wolfe.min_norm_point_sparse(grad2, img, pt, 40, 150, w_b, 50 + 5 * k, init, factor)
+    assert sq_b == pytest.approx(sq_a, rel=1e-8, abs=1e-13)
+    np.testing.assert_allclose(V.T @ w_b, V.T @ w_a, atol=1e-7)
+    assert sq_cold > 0.0 and np.all(w_b >= 0.0) and abs(w_b.sum() - 1.0) < 1e-12

@@ -23,7 +23,7 @@ from numba import prange
 from ._jit import jit, pjit
 from .residuals import num_pieces, piece_signs, project_numerator
 from .wide_line_search import line_search_wide
-from .wolfe import min_norm_point_chol
+from .wolfe import DEPENDENT, joint_gram, min_norm_point_sparse
 
 
 @jit
@@ -103,8 +103,27 @@ def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thres
 
 
 @jit
+def _compact_ids(obs, obs_image, obs_point):
+    """Each piece's image and point as indices into the pieces' own images and points."""
+    K = obs.shape[0]
+    img_g = np.empty(K, dtype=np.int64)
+    pt_g = np.empty(K, dtype=np.int64)
+    for a in range(K):
+        img_g[a] = obs_image[obs[a]]
+        pt_g[a] = obs_point[obs[a]]
+    images = np.unique(img_g)
+    points = np.unique(pt_g)
+    return np.searchsorted(images, img_g), np.searchsorted(points, pt_g), images.shape[0], points.shape[0]
+
+
+# a warm corral at least this large is factored by LAPACK (one blocked Cholesky)
+# instead of one triangular solve per vector: 8x faster at 1,700 vectors
+FACTOR_MIN = 64
+_NO_FACTOR = np.empty((0, 0))
+
+
 def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
-    """Min-norm point of the hull of sparse joint gradients.
+    """Min-norm point of the hull of sparse joint gradients (no Gram matrix is formed).
 
     Parameters
     ----------
@@ -117,21 +136,20 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     weights : (K,) float64 convex weights.
     norm_m : float, the norm of the min-norm point (the certificate residual).
     """
-    K = obs.shape[0]
-    gram = np.zeros((K, K))
-    for a in range(K):
-        ja = obs_image[obs[a]]
-        ka = obs_point[obs[a]]
-        for b in range(a, K):
-            s = 0.0
-            if obs_image[obs[b]] == ja:
-                s += grad[a, 0] * grad[b, 0] + grad[a, 1] * grad[b, 1] + grad[a, 2] * grad[b, 2]
-            if obs_point[obs[b]] == ka:
-                s += grad[a, 3] * grad[b, 3] + grad[a, 4] * grad[b, 4] + grad[a, 5] * grad[b, 5]
-            gram[a, b] = s
-            gram[b, a] = s
-    weights = np.empty(K)
-    sq = min_norm_point_chol(gram, K, weights, max_iter, init)
+    img, pt, n_img, n_pt = _compact_ids(obs, obs_image, obs_point)
+    factor = _NO_FACTOR
+    warm = np.flatnonzero(init > 0.0)
+    if warm.size >= FACTOR_MIN:
+        M = joint_gram(grad, img, pt, warm)
+        try:
+            low = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            low = None
+        # the pivot test of Wolfe's own update: a dependent vector is left out there
+        if low is not None and np.all(np.diag(low) ** 2 > DEPENDENT * np.diag(M)):
+            factor = low
+    weights = np.empty(obs.shape[0])
+    sq = min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, factor)
     return weights, math.sqrt(max(sq, 0.0))
 
 

@@ -3,14 +3,18 @@
 Wolfe (1976) keeps the current support ("corral") ``S`` and the affine
 min-norm point of its vectors.  That point solves ``M y = e`` with
 ``M = e e^T + P_S^T P_S``, ``lam = y / sum(y)``.  Solving it from scratch at
-every minor cycle costs ``O(s^3)``.  Here the upper-triangular ``R`` with
-``R^T R = M`` is updated instead: adding a vector is one triangular solve
-(``O(s^2)``), dropping one is a column removal and Givens rotations
-(``O(s^2)``).  The joint problem's corrals hold hundreds of vectors, where
-this is the difference between milliseconds and tens of milliseconds per call.
+every minor cycle costs ``O(s^3)``.  Here the lower-triangular ``L`` with
+``L L^T = M`` is updated instead: adding a vector is one triangular solve
+(``O(s^2)``), dropping one is a row removal and Givens rotations
+(``O(s^2)``).  ``L`` is stored by rows, so every inner loop runs over
+contiguous memory.
 
-Everything works on the Gram matrix of the vectors, so they may live in any
-dimension and be stored sparsely.
+Two front ends share the corral logic: :func:`min_norm_point_chol` takes the
+vectors' Gram matrix (any dimension), :func:`min_norm_point_sparse` takes joint
+gradients (three entries on an image, three on a point) and never forms the
+Gram matrix: the scan for the next vector is one dot product each with the
+current point ``x = sum lam_a p_a``, and a new corral column is ``O(s)``.
+The joint problem's corrals hold hundreds to thousands of vectors.
 """
 
 from __future__ import annotations
@@ -21,85 +25,76 @@ import numpy as np
 
 from ._jit import jit
 
-_DEPENDENT = 1e-12  # relative pivot below which a new vector is affinely dependent
+DEPENDENT = 1e-12  # relative pivot below which a new vector is affinely dependent
 _ZERO = 1e-15  # weights at or below this leave the corral
 
 
 @jit
-def _chol_add(R, s, gram, corral, j):
-    """Append vector ``j`` as column ``s`` of ``R``; False if affinely dependent."""
-    diag = 1.0 + gram[j, j]
+def _chol_add(L, s, col, diag):
+    """Append row ``s`` of ``L`` for a vector with Gram entries ``col[:s]`` against
+    the corral and ``diag`` with itself; False if affinely dependent."""
+    d = 1.0 + diag
     rr = 0.0
     for a in range(s):
-        v = 1.0 + gram[corral[a], j]
+        v = 1.0 + col[a]
         for b in range(a):
-            v -= R[b, a] * R[b, s]
-        v /= R[a, a]
-        R[a, s] = v
+            v -= L[a, b] * L[s, b]
+        v /= L[a, a]
+        L[s, a] = v
         rr += v * v
-    rho2 = diag - rr
-    if not rho2 > _DEPENDENT * diag:
+    rho2 = d - rr
+    if not rho2 > DEPENDENT * d:
         return False
-    R[s, s] = math.sqrt(rho2)
+    L[s, s] = math.sqrt(rho2)
     return True
 
 
 @jit
-def _chol_delete(R, s, pos):
-    """Remove column ``pos`` of the ``s x s`` factor; ``R[:s-1, :s-1]`` is the new one."""
+def _chol_delete(L, s, pos):
+    """Remove row and column ``pos`` of the ``s x s`` factor; ``L[:s-1, :s-1]`` is the new one."""
+    for r in range(pos, s - 1):
+        for c in range(r + 2):
+            L[r, c] = L[r + 1, c]
+    # rows pos.. now carry one entry right of the diagonal: rotate it away
     for c in range(pos, s - 1):
-        for r in range(c + 2):
-            R[r, c] = R[r, c + 1]
-    for c in range(pos, s - 1):
-        a = R[c, c]
-        b = R[c + 1, c]
+        a = L[c, c]
+        b = L[c, c + 1]
         h = math.hypot(a, b)
         if h == 0.0:
             continue
         cs = a / h
         sn = b / h
-        for cc in range(c, s - 1):
-            x = R[c, cc]
-            y = R[c + 1, cc]
-            R[c, cc] = cs * x + sn * y
-            R[c + 1, cc] = -sn * x + cs * y
+        for r in range(c, s - 1):
+            x = L[r, c]
+            y = L[r, c + 1]
+            L[r, c] = cs * x + sn * y
+            L[r, c + 1] = -sn * x + cs * y
+        L[c, c + 1] = 0.0
 
 
 @jit
-def _affine(R, s, mu, tmp):
-    """Affine min-norm weights of the corral into ``mu[:s]`` (``R^T R y = e``)."""
+def _affine(L, s, mu, tmp):
+    """Affine min-norm weights of the corral into ``mu[:s]`` (``L L^T y = e``)."""
     for a in range(s):
         v = 1.0
         for b in range(a):
-            v -= R[b, a] * tmp[b]
-        tmp[a] = v / R[a, a]
+            v -= L[a, b] * tmp[b]
+        tmp[a] = v / L[a, a]
     total = 0.0
-    for a in range(s - 1, -1, -1):
-        v = tmp[a]
-        for b in range(a + 1, s):
-            v -= R[a, b] * mu[b]
-        mu[a] = v / R[a, a]
-        total += mu[a]
+    for a in range(s - 1, -1, -1):  # L^T y = tmp, by columns of L^T (rows of L)
+        y = tmp[a] / L[a, a]
+        mu[a] = y
+        total += y
+        for b in range(a):
+            tmp[b] -= L[a, b] * y
     for a in range(s):
         mu[a] /= total
 
 
 @jit
-def _quad(gram, corral, lam, s):
-    """``||sum_a lam_a p_corral[a]||^2`` from the Gram matrix."""
-    xx = 0.0
-    for a in range(s):
-        row = 0.0
-        for b in range(s):
-            row += lam[b] * gram[corral[a], corral[b]]
-        xx += lam[a] * row
-    return xx
-
-
-@jit
-def _drop(R, corral, lam, s, pos):
+def _drop(L, corral, lam, s, pos):
     """Remove corral entry ``pos`` (factor, indices and weights); returns the new size."""
-    _chol_delete(R, s, pos)
+    _chol_delete(L, s, pos)
     for a in range(pos, s - 1):
         corral[a] = corral[a + 1]
         lam[a] = lam[a + 1]
@@ -107,11 +102,11 @@ def _drop(R, corral, lam, s, pos):
 
 
 @jit
-def _minor_cycle(R, gram, corral, s, lam, mu, tmp):
+def _minor_cycle(L, corral, s, lam, mu, tmp):
     """Move to the corral's affine min-norm point, dropping vectors whose weight would
     turn negative on the way.  ``lam[:s]`` is a convex combination; returns the new size."""
     for _ in range(s + 2):
-        _affine(R, s, mu, tmp)
+        _affine(L, s, mu, tmp)
         all_pos = True
         for a in range(s):
             if mu[a] <= _ZERO:
@@ -130,7 +125,7 @@ def _minor_cycle(R, gram, corral, s, lam, mu, tmp):
             lam[a] = theta * mu[a] + (1.0 - theta) * lam[a]
         for a in range(s - 1, -1, -1):
             if lam[a] <= _ZERO and s > 1:
-                s = _drop(R, corral, lam, s, a)
+                s = _drop(L, corral, lam, s, a)
         total = 0.0
         for a in range(s):
             lam[a] = max(lam[a], 0.0)
@@ -138,6 +133,45 @@ def _minor_cycle(R, gram, corral, s, lam, mu, tmp):
         for a in range(s):
             lam[a] /= total
     return s
+
+
+@jit
+def _in_corral(corral, s, j):
+    for a in range(s):  # noqa: SIM110 (a loop numba compiles to a plain scan)
+        if corral[a] == j:
+            return True
+    return False
+
+
+@jit
+def _finish(corral, lam, s, weights):
+    for a in range(s):
+        weights[corral[a]] = lam[a]
+
+
+# --- dense front end: the Gram matrix ---------------------------------------
+
+
+@jit
+def _gram_col(gram, corral, s, j, col):
+    for a in range(s):
+        col[a] = gram[corral[a], j]
+
+
+@jit
+def _gram_scan(gram, corral, lam, s, k, v):
+    """``v[j] = <x, p_j>`` for all ``j``, by contiguous rows of ``gram``; returns ``||x||^2``."""
+    for j in range(k):
+        v[j] = 0.0
+    for a in range(s):
+        la = lam[a]
+        row = corral[a]
+        for j in range(k):
+            v[j] += la * gram[row, j]
+    xx = 0.0
+    for a in range(s):
+        xx += lam[a] * v[corral[a]]
+    return xx
 
 
 @jit
@@ -168,52 +202,209 @@ def min_norm_point_chol(gram, k, weights, max_iter, init):
         if gram[a, a] < gram[first, first]:
             first = a
     tol = 1e-12 * max(diag_max, 1e-300)
-    R = np.empty((k + 1, k + 1))
+    L = np.empty((k + 1, k + 1))
     corral = np.empty(k + 1, dtype=np.int64)
     lam = np.empty(k + 1)
     mu = np.empty(k + 1)
     tmp = np.empty(k + 1)
+    col = np.empty(k + 1)
+    v = np.empty(k)
     s = 0
     total = 0.0
     for a in range(k):
-        if init[a] > 0.0 and _chol_add(R, s, gram, corral, a):
-            corral[s] = a
-            lam[s] = init[a]
-            total += init[a]
-            s += 1
+        if init[a] > 0.0:
+            _gram_col(gram, corral, s, a, col)
+            if _chol_add(L, s, col, gram[a, a]):
+                corral[s] = a
+                lam[s] = init[a]
+                total += init[a]
+                s += 1
     if s > 0:
         for a in range(s):
             lam[a] /= total
-        s = _minor_cycle(R, gram, corral, s, lam, mu, tmp)
+        s = _minor_cycle(L, corral, s, lam, mu, tmp)
     else:
-        _chol_add(R, 0, gram, corral, first)
+        _chol_add(L, 0, col, gram[first, first])
         corral[0] = first
         lam[0] = 1.0
         s = 1
-    xx = _quad(gram, corral, lam, s)
     for _ in range(max_iter):
-        best_j = -1
-        best_v = np.inf
-        for j in range(k):
-            v = 0.0
-            for a in range(s):
-                v += lam[a] * gram[corral[a], j]
-            if v < best_v:
-                best_v = v
+        xx = max(_gram_scan(gram, corral, lam, s, k, v), 0.0)
+        best_j = 0
+        for j in range(1, k):
+            if v[j] < v[best_j]:
                 best_j = j
-        if best_v >= xx - tol or s > k:
+        if v[best_j] >= xx - tol or s > k or _in_corral(corral, s, best_j):
             break
-        in_corral = False
-        for a in range(s):
-            if corral[a] == best_j:
-                in_corral = True
-        if in_corral or not _chol_add(R, s, gram, corral, best_j):
+        _gram_col(gram, corral, s, best_j, col)
+        if not _chol_add(L, s, col, gram[best_j, best_j]):
             break
         corral[s] = best_j
         lam[s] = 0.0
         s += 1
-        s = _minor_cycle(R, gram, corral, s, lam, mu, tmp)
-        xx = max(_quad(gram, corral, lam, s), 0.0)
-    for a in range(s):
-        weights[corral[a]] = lam[a]
+        s = _minor_cycle(L, corral, s, lam, mu, tmp)
+    xx = max(_gram_scan(gram, corral, lam, s, k, v), 0.0)
+    _finish(corral, lam, s, weights)
     return xx
+
+
+# --- sparse front end: joint gradients (image part, point part) -------------
+
+
+@jit
+def _joint_col(grad, img, pt, corral, s, j, col):
+    for a in range(s):
+        c = corral[a]
+        v = 0.0
+        if img[c] == img[j]:
+            v += grad[c, 0] * grad[j, 0] + grad[c, 1] * grad[j, 1] + grad[c, 2] * grad[j, 2]
+        if pt[c] == pt[j]:
+            v += grad[c, 3] * grad[j, 3] + grad[c, 4] * grad[j, 4] + grad[c, 5] * grad[j, 5]
+        col[a] = v
+
+
+@jit
+def _joint_diag(grad, j):
+    v = 0.0
+    for e in range(6):
+        v += grad[j, e] * grad[j, e]
+    return v
+
+
+@jit
+def _joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v):
+    """``v[j] = <x, p_j>`` for all ``j`` with ``x = sum lam_a p_corral[a]``; returns ``||x||^2``."""
+    x_img[:] = 0.0
+    x_pt[:] = 0.0
+    for a in range(s):
+        c = corral[a]
+        la = lam[a]
+        for e in range(3):
+            x_img[img[c], e] += la * grad[c, e]
+            x_pt[pt[c], e] += la * grad[c, 3 + e]
+    for j in range(k):
+        ij = img[j]
+        pj = pt[j]
+        v[j] = (grad[j, 0] * x_img[ij, 0] + grad[j, 1] * x_img[ij, 1] + grad[j, 2] * x_img[ij, 2]
+                + grad[j, 3] * x_pt[pj, 0] + grad[j, 4] * x_pt[pj, 1] + grad[j, 5] * x_pt[pj, 2])
+    xx = 0.0
+    for a in range(s):
+        xx += lam[a] * v[corral[a]]
+    return xx
+
+
+@jit
+def min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, init_factor):
+    """Min-norm point of the hull of ``k`` joint gradients, without their Gram matrix.
+
+    Parameters
+    ----------
+    grad : (k, 6) float64 vectors: entries 0-2 on image ``img[a]``, 3-5 on point ``pt[a]``.
+    img : (k,) int64 in ``[0, n_img)``.  pt : (k,) int64 in ``[0, n_pt)``.
+    n_img, n_pt : int, sizes of the (compact) image and point index ranges.
+    weights : (k,) float64, written: convex weights of the min-norm point.
+    max_iter : int, cap on major iterations (vectors added).
+    init : (k,) float64 warm-start weights, as in :func:`min_norm_point_chol`.
+    init_factor : (s0, s0) float64 lower Cholesky factor of ``1 + Gram`` of the
+        vectors with positive ``init`` (in index order), e.g. from LAPACK
+        (:func:`joint_gram`); any other shape builds it here, one vector at a time.
+
+    Returns
+    -------
+    float : squared norm of the min-norm point.
+    """
+    k = grad.shape[0]
+    for a in range(k):
+        weights[a] = 0.0
+    if k == 0:
+        return 0.0
+    diag_max = 0.0
+    first = 0
+    for a in range(k):
+        d = _joint_diag(grad, a)
+        diag_max = max(diag_max, d)
+        if d < _joint_diag(grad, first):
+            first = a
+    tol = 1e-12 * max(diag_max, 1e-300)
+    L = np.empty((k + 1, k + 1))
+    corral = np.empty(k + 1, dtype=np.int64)
+    lam = np.empty(k + 1)
+    mu = np.empty(k + 1)
+    tmp = np.empty(k + 1)
+    col = np.empty(k + 1)
+    v = np.empty(k)
+    x_img = np.zeros((n_img, 3))
+    x_pt = np.zeros((n_pt, 3))
+    s = 0
+    total = 0.0
+    n_init = 0
+    for a in range(k):
+        if init[a] > 0.0:
+            n_init += 1
+    factored = n_init > 0 and init_factor.shape[0] == n_init and init_factor.shape[1] == n_init
+    if factored:
+        for a in range(k):
+            if init[a] > 0.0:
+                corral[s] = a
+                lam[s] = init[a]
+                total += init[a]
+                for b in range(s + 1):
+                    L[s, b] = init_factor[s, b]
+                s += 1
+    for a in range(k):
+        if not factored and init[a] > 0.0:
+            _joint_col(grad, img, pt, corral, s, a, col)
+            if _chol_add(L, s, col, _joint_diag(grad, a)):
+                corral[s] = a
+                lam[s] = init[a]
+                total += init[a]
+                s += 1
+    if s > 0:
+        for a in range(s):
+            lam[a] /= total
+        s = _minor_cycle(L, corral, s, lam, mu, tmp)
+    else:
+        _chol_add(L, 0, col, _joint_diag(grad, first))
+        corral[0] = first
+        lam[0] = 1.0
+        s = 1
+    for _ in range(max_iter):
+        xx = max(_joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v), 0.0)
+        best_j = 0
+        for j in range(1, k):
+            if v[j] < v[best_j]:
+                best_j = j
+        if v[best_j] >= xx - tol or s > k or _in_corral(corral, s, best_j):
+            break
+        _joint_col(grad, img, pt, corral, s, best_j, col)
+        if not _chol_add(L, s, col, _joint_diag(grad, best_j)):
+            break
+        corral[s] = best_j
+        lam[s] = 0.0
+        s += 1
+        s = _minor_cycle(L, corral, s, lam, mu, tmp)
+    xx = max(_joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v), 0.0)
+    _finish(corral, lam, s, weights)
+    return xx
+
+
+@jit
+def joint_gram(grad, img, pt, corral):
+    """``1 + Gram`` of the joint gradients ``corral`` (the matrix Wolfe factors).
+
+    Parameters
+    ----------
+    grad : (k, 6).  img, pt : (k,) int64.  corral : (s,) int64 indices into them.
+
+    Returns
+    -------
+    (s, s) float64.
+    """
+    s = corral.shape[0]
+    col = np.empty(s)
+    M = np.empty((s, s))
+    for b in range(s):
+        _joint_col(grad, img, pt, corral, s, corral[b], col)
+        for a in range(s):
+            M[a, b] = 1.0 + col[a]
+    return M
