@@ -98,6 +98,9 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     for slot in prange(n_slots):
         _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index,
                     slot, n_slots, S, rhs, Hkk_inv, sk_all)  # fmt: skip
+    for r in prange(m):  # S is symmetric: the upper blocks were summed, copy them down
+        for c in range((r // 3) * 3):
+            S[r, c] = S[c, r]
     return S, rhs, Hkk_inv, sk_all
 
 
@@ -169,7 +172,7 @@ def _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot
             for r2 in range(n):
                 j2 = obs_image[pt_obs[lo + r2]]
                 c2 = cam_index[j2]
-                if c2 < 0:
+                if c2 < c1:  # the fixed image (-1), or the lower triangle: mirrored below
                     continue
                 for a in range(3):
                     for b in range(3):
