@@ -129,7 +129,12 @@ class _Joint:
 
     def min_norm(self, t, X, err, eps):
         """The certificate's min-norm point on the pieces within ``eps`` of the max:
-        ``(obs, grad, weights, ||m||, max error)``."""
+        ``(obs, grad, weights, ||m||, max error)``.
+
+        A band of more than ``band_pieces`` pieces narrows by 4x (not below
+        ``cert_eps``) first: the min-norm point costs about the cube of its
+        pieces, and on large scenes the errors crowd at the max.
+        """
         p = self.p
         f = float(err.max())
         cand = np.flatnonzero(err >= f * (1.0 - eps))

@@ -102,20 +102,6 @@ def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thres
     return obs[:K].copy(), grad[:K].copy(), value[:K].copy()
 
 
-@jit
-def _compact_ids(obs, obs_image, obs_point):
-    """Each piece's image and point as indices into the pieces' own images and points."""
-    K = obs.shape[0]
-    img_g = np.empty(K, dtype=np.int64)
-    pt_g = np.empty(K, dtype=np.int64)
-    for a in range(K):
-        img_g[a] = obs_image[obs[a]]
-        pt_g[a] = obs_point[obs[a]]
-    images = np.unique(img_g)
-    points = np.unique(pt_g)
-    return np.searchsorted(images, img_g), np.searchsorted(points, pt_g), images.shape[0], points.shape[0]
-
-
 # a warm corral at least this large is factored by LAPACK (one blocked Cholesky)
 # instead of one triangular solve per vector: 8x faster at 1,700 vectors
 FACTOR_MIN = 64
@@ -136,11 +122,10 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     weights : (K,) float64 convex weights.
     norm_m : float, the norm of the min-norm point (the certificate residual).
     """
-    img, pt, n_img, n_pt = _compact_ids(obs, obs_image, obs_point)
     factor = _NO_FACTOR
     warm = np.flatnonzero(init > 0.0)
     if warm.size >= FACTOR_MIN:
-        M = joint_gram(grad, img, pt, warm)
+        M = joint_gram(grad, obs_image[obs], obs_point[obs], warm)
         try:
             low = np.linalg.cholesky(M)
         except np.linalg.LinAlgError:
@@ -148,9 +133,27 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
         # the pivot test of Wolfe's own update: a dependent vector is left out there
         if low is not None and np.all(np.diag(low) ** 2 > DEPENDENT * np.diag(M)):
             factor = low
-    weights = np.empty(obs.shape[0])
-    sq = min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, factor)
+    weights, sq = _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor)
     return weights, math.sqrt(max(sq, 0.0))
+
+
+@jit
+def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
+    """:func:`joint_min_norm` after the warm factor, in one compiled call."""
+    K = obs.shape[0]
+    img_g = np.empty(K, dtype=np.int64)
+    pt_g = np.empty(K, dtype=np.int64)
+    for a in range(K):
+        img_g[a] = obs_image[obs[a]]
+        pt_g[a] = obs_point[obs[a]]
+    images = np.unique(img_g)  # compact ids: the vectors' image and point blocks
+    points = np.unique(pt_g)
+    img = np.searchsorted(images, img_g)
+    pt = np.searchsorted(points, pt_g)
+    weights = np.empty(K)
+    sq = min_norm_point_sparse(grad, img, pt, images.shape[0], points.shape[0], weights,
+                               max_iter, init, factor)  # fmt: skip
+    return weights, sq
 
 
 @jit
