@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--json-only", action="store_true",
         help="write the model and report.json only: no report.html, compare.ply or open3d comparison "
-        "(saves about 0.4 s on a small model; not with --images or --bundle-adjust)",
+        "(saves about 0.3 s on a small model; not with --images or --bundle-adjust)",
     )  # fmt: skip
     s.add_argument("--images", metavar="DIR", help="photos folder: overlays of the worst images beside the report")
     s.add_argument("--num-overlays", type=int, default=4, metavar="N", help="how many of the worst images get an overlay")

@@ -174,80 +174,6 @@ def _gram_scan(gram, corral, lam, s, k, v):
     return xx
 
 
-@jit
-def min_norm_point_chol(gram, k, weights, max_iter, init):
-    """Min-norm point of the hull of ``k`` vectors given by their Gram matrix.
-
-    Parameters
-    ----------
-    gram : (k, k) float64 Gram matrix.
-    k : int.
-    weights : (k,) float64, written: convex weights of the min-norm point.
-    max_iter : int, cap on major iterations (vectors added).
-    init : (k,) float64 warm-start weights; the vectors with positive weight
-        form the first corral; all zeros for the cold start from the shortest.
-
-    Returns
-    -------
-    float : squared norm of the min-norm point.
-    """
-    for a in range(k):
-        weights[a] = 0.0
-    if k == 0:
-        return 0.0
-    diag_max = 0.0
-    first = 0
-    for a in range(k):
-        diag_max = max(diag_max, gram[a, a])
-        if gram[a, a] < gram[first, first]:
-            first = a
-    tol = 1e-12 * max(diag_max, 1e-300)
-    L = np.empty((k + 1, k + 1))
-    corral = np.empty(k + 1, dtype=np.int64)
-    lam = np.empty(k + 1)
-    mu = np.empty(k + 1)
-    tmp = np.empty(k + 1)
-    col = np.empty(k + 1)
-    v = np.empty(k)
-    s = 0
-    total = 0.0
-    for a in range(k):
-        if init[a] > 0.0:
-            _gram_col(gram, corral, s, a, col)
-            if _chol_add(L, s, col, gram[a, a]):
-                corral[s] = a
-                lam[s] = init[a]
-                total += init[a]
-                s += 1
-    if s > 0:
-        for a in range(s):
-            lam[a] /= total
-        s = _minor_cycle(L, corral, s, lam, mu, tmp)
-    else:
-        _chol_add(L, 0, col, gram[first, first])
-        corral[0] = first
-        lam[0] = 1.0
-        s = 1
-    for _ in range(max_iter):
-        xx = max(_gram_scan(gram, corral, lam, s, k, v), 0.0)
-        best_j = 0
-        for j in range(1, k):
-            if v[j] < v[best_j]:
-                best_j = j
-        if v[best_j] >= xx - tol or s > k or _in_corral(corral, s, best_j):
-            break
-        _gram_col(gram, corral, s, best_j, col)
-        if not _chol_add(L, s, col, gram[best_j, best_j]):
-            break
-        corral[s] = best_j
-        lam[s] = 0.0
-        s += 1
-        s = _minor_cycle(L, corral, s, lam, mu, tmp)
-    xx = max(_gram_scan(gram, corral, lam, s, k, v), 0.0)
-    _finish(corral, lam, s, weights)
-    return xx
-
-
 # --- sparse front end: joint gradients (image part, point part) -------------
 
 
@@ -293,6 +219,125 @@ def _joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v):
     return xx
 
 
+# --- the algorithm, on either front end ---------------------------------------
+
+
+@jit
+def _diag(dense, gram, grad, j):
+    return gram[j, j] if dense else _joint_diag(grad, j)
+
+
+@jit
+def _col(dense, gram, grad, img, pt, corral, s, j, col):
+    if dense:
+        _gram_col(gram, corral, s, j, col)
+    else:
+        _joint_col(grad, img, pt, corral, s, j, col)
+
+
+@jit
+def _scan(dense, gram, grad, img, pt, corral, lam, s, k, x_img, x_pt, v):
+    if dense:
+        return _gram_scan(gram, corral, lam, s, k, v)
+    return _joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v)
+
+
+@jit
+def _wolfe(dense, gram, grad, img, pt, n_img, n_pt, k, weights, max_iter, init, init_factor):
+    """Wolfe's algorithm on the Gram matrix (``dense``) or on joint gradients."""
+    for a in range(k):
+        weights[a] = 0.0
+    if k == 0:
+        return 0.0
+    diag_max = 0.0
+    first = 0
+    for a in range(k):
+        d = _diag(dense, gram, grad, a)
+        diag_max = max(diag_max, d)
+        if d < _diag(dense, gram, grad, first):
+            first = a
+    tol = 1e-12 * max(diag_max, 1e-300)
+    L = np.empty((k + 1, k + 1))
+    corral = np.empty(k + 1, dtype=np.int64)
+    lam = np.empty(k + 1)
+    mu = np.empty(k + 1)
+    tmp = np.empty(k + 1)
+    col = np.empty(k + 1)
+    v = np.empty(k)
+    x_img = np.zeros((n_img, 3))
+    x_pt = np.zeros((n_pt, 3))
+    s = 0
+    total = 0.0
+    n_init = 0
+    for a in range(k):
+        if init[a] > 0.0:
+            n_init += 1
+    factored = n_init > 0 and init_factor.shape[0] == n_init and init_factor.shape[1] == n_init
+    for a in range(k):
+        if not init[a] > 0.0:
+            continue
+        if factored:
+            for b in range(s + 1):
+                L[s, b] = init_factor[s, b]
+        else:
+            _col(dense, gram, grad, img, pt, corral, s, a, col)
+            if not _chol_add(L, s, col, _diag(dense, gram, grad, a)):
+                continue  # affinely dependent on the corral so far
+        corral[s] = a
+        lam[s] = init[a]
+        total += init[a]
+        s += 1
+    if s > 0:
+        for a in range(s):
+            lam[a] /= total
+        s = _minor_cycle(L, corral, s, lam, mu, tmp)
+    else:
+        _chol_add(L, 0, col, _diag(dense, gram, grad, first))
+        corral[0] = first
+        lam[0] = 1.0
+        s = 1
+    for _ in range(max_iter):
+        xx = max(_scan(dense, gram, grad, img, pt, corral, lam, s, k, x_img, x_pt, v), 0.0)
+        best_j = 0
+        for j in range(1, k):
+            if v[j] < v[best_j]:
+                best_j = j
+        if v[best_j] >= xx - tol or s > k or _in_corral(corral, s, best_j):
+            break
+        _col(dense, gram, grad, img, pt, corral, s, best_j, col)
+        if not _chol_add(L, s, col, _diag(dense, gram, grad, best_j)):
+            break
+        corral[s] = best_j
+        lam[s] = 0.0
+        s += 1
+        s = _minor_cycle(L, corral, s, lam, mu, tmp)
+    xx = max(_scan(dense, gram, grad, img, pt, corral, lam, s, k, x_img, x_pt, v), 0.0)
+    _finish(corral, lam, s, weights)
+    return xx
+
+
+@jit
+def min_norm_point_chol(gram, k, weights, max_iter, init):
+    """Min-norm point of the hull of ``k`` vectors given by their Gram matrix.
+
+    Parameters
+    ----------
+    gram : (k, k) float64 Gram matrix.
+    k : int.
+    weights : (k,) float64, written: convex weights of the min-norm point.
+    max_iter : int, cap on major iterations (vectors added).
+    init : (k,) float64 warm-start weights; the vectors with positive weight
+        form the first corral; all zeros for the cold start from the shortest.
+
+    Returns
+    -------
+    float : squared norm of the min-norm point.
+    """
+    none = np.empty((0, 6))
+    ids = np.empty(0, dtype=np.int64)
+    return _wolfe(True, gram, none, ids, ids, 0, 0, k, weights, max_iter, init, np.empty((0, 0)))
+
+
 @jit
 def min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, init_factor):
     """Min-norm point of the hull of ``k`` joint gradients, without their Gram matrix.
@@ -313,79 +358,8 @@ def min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, i
     -------
     float : squared norm of the min-norm point.
     """
-    k = grad.shape[0]
-    for a in range(k):
-        weights[a] = 0.0
-    if k == 0:
-        return 0.0
-    diag_max = 0.0
-    first = 0
-    for a in range(k):
-        d = _joint_diag(grad, a)
-        diag_max = max(diag_max, d)
-        if d < _joint_diag(grad, first):
-            first = a
-    tol = 1e-12 * max(diag_max, 1e-300)
-    L = np.empty((k + 1, k + 1))
-    corral = np.empty(k + 1, dtype=np.int64)
-    lam = np.empty(k + 1)
-    mu = np.empty(k + 1)
-    tmp = np.empty(k + 1)
-    col = np.empty(k + 1)
-    v = np.empty(k)
-    x_img = np.zeros((n_img, 3))
-    x_pt = np.zeros((n_pt, 3))
-    s = 0
-    total = 0.0
-    n_init = 0
-    for a in range(k):
-        if init[a] > 0.0:
-            n_init += 1
-    factored = n_init > 0 and init_factor.shape[0] == n_init and init_factor.shape[1] == n_init
-    if factored:
-        for a in range(k):
-            if init[a] > 0.0:
-                corral[s] = a
-                lam[s] = init[a]
-                total += init[a]
-                for b in range(s + 1):
-                    L[s, b] = init_factor[s, b]
-                s += 1
-    for a in range(k):
-        if not factored and init[a] > 0.0:
-            _joint_col(grad, img, pt, corral, s, a, col)
-            if _chol_add(L, s, col, _joint_diag(grad, a)):
-                corral[s] = a
-                lam[s] = init[a]
-                total += init[a]
-                s += 1
-    if s > 0:
-        for a in range(s):
-            lam[a] /= total
-        s = _minor_cycle(L, corral, s, lam, mu, tmp)
-    else:
-        _chol_add(L, 0, col, _joint_diag(grad, first))
-        corral[0] = first
-        lam[0] = 1.0
-        s = 1
-    for _ in range(max_iter):
-        xx = max(_joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v), 0.0)
-        best_j = 0
-        for j in range(1, k):
-            if v[j] < v[best_j]:
-                best_j = j
-        if v[best_j] >= xx - tol or s > k or _in_corral(corral, s, best_j):
-            break
-        _joint_col(grad, img, pt, corral, s, best_j, col)
-        if not _chol_add(L, s, col, _joint_diag(grad, best_j)):
-            break
-        corral[s] = best_j
-        lam[s] = 0.0
-        s += 1
-        s = _minor_cycle(L, corral, s, lam, mu, tmp)
-    xx = max(_joint_scan(grad, img, pt, corral, lam, s, k, x_img, x_pt, v), 0.0)
-    _finish(corral, lam, s, weights)
-    return xx
+    return _wolfe(False, np.empty((0, 0)), grad, img, pt, n_img, n_pt, grad.shape[0], weights,
+                  max_iter, init, init_factor)  # fmt: skip
 
 
 @jit
