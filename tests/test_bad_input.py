@@ -200,7 +200,8 @@ def test_sigint_during_the_solve_leaves_nothing(tmp_path_factory, tmp_path):
         seen.append(line)
         if "init (" in line or time.monotonic() > deadline:
             break
-    time.sleep(1.0)
+    # the solve after this line takes about 1.6 s on a 2-core machine: interrupt early in it
+    time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     rest = proc.stderr.read()
     rc = proc.wait(timeout=120)
