@@ -193,7 +193,12 @@ def _big_model(tmp_path_factory) -> Path:
 def test_sigint_during_the_solve_leaves_nothing(tmp_path_factory, tmp_path):
     src = _big_model(tmp_path_factory)
     out = tmp_path / "out"
-    proc = subprocess.Popen([*CLI, str(src), str(out)], stderr=subprocess.PIPE, text=True)
+    # a shell that starts this run in the background (no job control) leaves
+    # SIGINT ignored, and an ignored SIGINT stays ignored in the child: restore it
+    proc = subprocess.Popen(
+        [*CLI, str(src), str(out)], stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
     deadline = time.monotonic() + 120
     seen = []
     for line in proc.stderr:  # wait until the solver runs
