@@ -96,3 +96,23 @@ def test_lund_street_ill_conditioned_forward_motion_reaches_the_optimum():
     # test passed 0.24 % above this scene's optimum (2.5963 px)
     p, result = _solve(shared_model("lund-street/model"), "2")
     _assert_within_0p1_percent(p, result, "2")
+
+
+def test_a_small_band_cap_narrows_the_band_and_still_certifies():
+    """``band_pieces`` narrows the joint steps' band (not below ``cert_eps``); the
+    solve still reaches the certified optimum."""
+    from krot_colmap.solver import _Joint
+
+    ex = extract(read_model(SAMPLES / "sacre-coeur"))
+    p = ex.problem
+    t0, X0 = initial_solution(p)
+    opts = SolverOptions(band_pieces=3)
+    narrow = solve(p, t0, X0, opts)
+    _assert_within_0p1_percent(p, narrow, "2")
+    err = residuals(p, narrow.t, narrow.X)
+    f = float(err.max())
+    wide = int(np.count_nonzero(err >= f * (1 - 8e-3)))
+    floor = int(np.count_nonzero(err >= f * (1 - opts.cert_eps)))
+    obs = _Joint(p, 2, 0, opts).min_norm(narrow.t, narrow.X, err, 8e-3)[0]
+    assert wide > 3  # the test means something: the wide band holds more than the cap
+    assert obs.size <= max(3, floor) and obs.size < wide

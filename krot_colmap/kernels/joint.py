@@ -103,7 +103,8 @@ def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thres
 
 
 # a warm corral at least this large is factored by LAPACK (one blocked Cholesky)
-# instead of one triangular solve per vector: 8x faster at 1,700 vectors
+# instead of one triangular solve per vector (500k synthetic, development runs:
+# a warm call took 491 ms at 1,678 vectors before, 62-91 ms at 1,429-1,503 after)
 FACTOR_MIN = 64
 _NO_FACTOR = np.empty((0, 0))
 
