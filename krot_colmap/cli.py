@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="cap on global reweighted linear steps before the sweeps, which correct a start that is "
         "wrong at large scale (0: resection-intersection sweeps only)",
     )  # fmt: skip
+    s.add_argument(
+        "--time-limit", type=float, default=0.0, metavar="SECONDS",
+        help="stop the solve after the sweep or joint step during which this many seconds have "
+        "passed and write the solution reached so far, reported as not certified (0: no limit; "
+        "applies to each component)",
+    )  # fmt: skip
     s.add_argument("--text", action="store_true", help="write a text model instead of binary")
     s.add_argument("--overwrite", action="store_true", help="replace a non-empty OUTPUT_DIR")
     s.add_argument("--no-align", action="store_true", help="do not align the result to the input's camera centres")
@@ -211,13 +217,16 @@ def _run_solve(args: argparse.Namespace) -> int:
         raise ValueError("--max-sweeps must be >= 1")
     if args.global_steps < 0:
         raise ValueError("--global-steps must be >= 0")
+    if not args.time_limit >= 0:  # also NaN
+        raise ValueError("--time-limit must be >= 0")
     if args.num_overlays < 0:
         raise ValueError("--num-overlays must be >= 0")
     if args.json_only and (args.images or args.bundle_adjust):
         raise ValueError("--json-only cannot be combined with --images or --bundle-adjust")
     opts = SolveModelOptions(
         solver=SolverOptions(
-            norm=args.norm, threads=args.threads, max_sweeps=args.max_sweeps, global_steps=args.global_steps
+            norm=args.norm, threads=args.threads, max_sweeps=args.max_sweeps,
+            global_steps=args.global_steps, time_limit_s=args.time_limit,
         ),
         init=args.init,
         align=not args.no_align,

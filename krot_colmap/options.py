@@ -44,6 +44,9 @@ class SolverOptions:
     global_gain : the global steps stop after one that lowers the max error by
         less than this fraction.
     threads : numba threads, 0 for all cores.
+    time_limit_s : stop after the sweep or joint step during which this many
+        seconds of the solve have passed, with the solution reached so far (not
+        certified unless it already was); 0 for no limit.
     """
 
     norm: str = "2"
@@ -61,3 +64,4 @@ class SolverOptions:
     global_steps: int = 8
     global_gain: float = 0.02
     threads: int = 0
+    time_limit_s: float = 0.0

@@ -171,6 +171,7 @@ def solve_by_part(plan: Plan, t0, X0, options, progress=None) -> SolveResult:
         certified=all(r.certified for r in results),
         stationarity=max(r.stationarity for r in results),
         time_s=sum(r.time_s for r in results), fdm_steps=sum(r.fdm_steps for r in results),
+        time_limited=any(r.time_limited for r in results),
     )  # fmt: skip
 
 

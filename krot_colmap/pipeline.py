@@ -160,6 +160,7 @@ def solve_model(
             "init_time_s": init_s,
             "read_time_s": read_s,
             "certified": result.certified,
+            "time_limited": result.time_limited,
             "stationarity": result.stationarity,
             "certificate_eps": opts.solver.cert_eps,
             "history": result.history,
@@ -211,7 +212,8 @@ def summary(report: dict[str, Any]) -> str:
         f"certified: stationary (min-norm {s['stationarity']:.2e}) on the pieces within "
         f"{100 * s['certificate_eps']:.3g} % of the max"
         if s["certified"]
-        else f"NOT certified (stationarity {s['stationarity']:.2e})"
+        else f"NOT certified ({'stopped at the time limit; ' if s.get('time_limited') else ''}"
+        f"stationarity {s['stationarity']:.2e})"
     )
     return (
         f"{c['images']} images, {c['points']} points, {c['observations']} observations"

@@ -53,6 +53,7 @@ class SolveResult:
     stationarity : norm of the min-norm point of the certificate.
     time_s : wall time of the solve.
     fdm_steps : total FDM steps over all sub-problems.
+    time_limited : the solve stopped at ``time_limit_s``.
     """
 
     t: np.ndarray
@@ -66,6 +67,7 @@ class SolveResult:
     stationarity: float = float("inf")
     time_s: float = 0.0
     fdm_steps: int = 0
+    time_limited: bool = False
 
 
 def residuals(problem: Problem, t: np.ndarray, X: np.ndarray, norm: str = "2") -> np.ndarray:
@@ -223,6 +225,7 @@ def solve(
     numba.set_num_threads(min(wanted, numba.config.NUMBA_NUM_THREADS))
     p = problem
     tic = time.perf_counter()
+    deadline = tic + opts.time_limit_s if opts.time_limit_s > 0 else np.inf
     t = np.ascontiguousarray(t0, dtype=np.float64).copy()
     X = np.ascontiguousarray(X0, dtype=np.float64).copy()
     _normalise_scale(p, t, X)
@@ -277,11 +280,16 @@ def solve(
                         done = mnorm <= opts.cert_tol  # certified
                         break
                     eps_j = max(opts.cert_eps, eps_j / 4.0)
+                if time.perf_counter() > deadline:
+                    break
         result.sweeps = sweep
         result.history.append(f)
         if progress:
             progress(sweep, f)
         if done:
+            break
+        if time.perf_counter() > deadline:
+            result.time_limited = True
             break
     mnorm = joint.min_norm(t, X, err, opts.cert_eps)[3]
     result.errors = err

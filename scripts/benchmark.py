@@ -163,7 +163,9 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **s
         if now > time_cap:
             raise _Cap
 
-    opts = SolverOptions(norm="2", max_sweeps=max_sweeps, threads=threads, **solver_kw)
+    # the solve stops itself at the cap (also inside a run of joint steps); the
+    # progress check is kept for the sweeps
+    opts = SolverOptions(norm="2", max_sweeps=max_sweeps, threads=threads, time_limit_s=time_cap, **solver_kw)
     capped = False
     res = None
     try:
@@ -182,6 +184,8 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **s
         "trace": [[round(a, 4), round(b, 6)] for a, b in trace],
     }
     if res is not None:
+        capped = capped or bool(res.time_limited)
+        out["capped"] = capped
         out.update(
             certified=bool(res.certified),
             joint_steps=int(res.joint_steps),

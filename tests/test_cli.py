@@ -108,6 +108,20 @@ def test_global_steps_option_reaches_the_solver(tmp_path):
     assert 0 <= counts["8"] <= 8
 
 
+def test_time_limit_writes_the_solution_so_far_as_not_certified(tmp_path, capsys):
+    out = tmp_path / "o"
+    # the first sweep alone takes longer than this: the solve stops after it
+    assert main(["solve", str(SAMPLES / "sacre-coeur"), str(out), "--json-only", "--time-limit", "1e-6"]) == 0
+    s = json.loads((out / "report.json").read_text())["solver"]
+    assert s["time_limited"] is True and s["certified"] is False and s["sweeps"] == 1
+    assert s["history"][-1] <= s["history"][0]  # the max error never rises
+    assert "NOT certified (stopped at the time limit" in capsys.readouterr().out
+    free = tmp_path / "f"
+    assert main(["solve", str(SAMPLES / "crane-mast"), str(free), "--json-only", "-q"]) == 0
+    s = json.loads((free / "report.json").read_text())["solver"]
+    assert s["time_limited"] is False and s["certified"] is True
+
+
 def test_json_only_writes_the_model_and_report_json_alone(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["solve", str(SAMPLES / "crane-mast"), str(out), "--json-only", "-q"]) == 0
@@ -143,6 +157,8 @@ def test_refuses_non_empty_output_and_overwrites_on_request(tmp_path, capsys):
         (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(SAMPLES)], "contains the input"),
         (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--norm", "3"], "invalid choice"),
         (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--global-steps", "-1"], ">= 0"),
+        (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--time-limit", "-1"], ">= 0"),
+        (lambda tmp: ["solve", str(SAMPLES / "crane-mast"), str(tmp / "o"), "--time-limit", "nan"], ">= 0"),
     ],
 )
 def test_bad_usage_is_one_line_exit_2(tmp_path, make_args, needle):
@@ -174,7 +190,8 @@ def test_help_lists_options():
     proc = subprocess.run(
         [sys.executable, "-m", "krot_colmap", "solve", "--help"], capture_output=True, text=True, check=True
     )
-    for flag in ("--norm", "--init", "--threads", "--text", "--overwrite", "--no-align", "--global-steps"):
+    for flag in ("--norm", "--init", "--threads", "--text", "--overwrite", "--no-align", "--global-steps",
+                 "--time-limit"):
         assert flag in proc.stdout
 
 
