@@ -63,10 +63,6 @@ PAPER_TRIANG_US = 850.0
 FIELD_NOTES_TOWER_OPT = 4.6318  # certified bracket 4.6314-4.6318 px, 712 s of Clarabel
 
 
-class _Cap(Exception):
-    """Raised from the progress callback to end a solve at its time cap."""
-
-
 # ---------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------
@@ -144,7 +140,8 @@ def _errors(problem, t, X):
 
 
 def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **solver_kw):
-    """Run ``solve`` with a per-sweep clock; stop at ``time_cap`` seconds.
+    """Run ``solve`` with a per-sweep clock; it stops itself at ``time_cap`` seconds
+    (``time_limit_s``, checked after every sweep and joint step).
 
     Returns a dict: total time, time to ``target`` (first sweep whose max is
     ``<= target``), sweeps, certified, final max/mean, per-sweep (time, max).
@@ -158,20 +155,10 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **s
     tic = time.perf_counter()
 
     def progress(sweep, f):
-        now = time.perf_counter() - tic
-        trace.append((now, float(f)))
-        if now > time_cap:
-            raise _Cap
+        trace.append((time.perf_counter() - tic, float(f)))
 
-    # the solve stops itself at the cap (also inside a run of joint steps); the
-    # progress check is kept for the sweeps
     opts = SolverOptions(norm="2", max_sweeps=max_sweeps, threads=threads, time_limit_s=time_cap, **solver_kw)
-    capped = False
-    res = None
-    try:
-        res = solve(problem, t0, X0, opts, progress=progress)
-    except _Cap:
-        capped = True
+    res = solve(problem, t0, X0, opts, progress=progress)
     total = time.perf_counter() - tic
     cpu = time.process_time() - cpu0
     out = {
@@ -179,24 +166,17 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **s
         "time_s": total,
         "cpu_s": cpu,
         "cpu_per_wall": cpu / total if total > 0 else None,
-        "capped": capped,
+        "capped": bool(res.time_limited),
         "sweeps": len(trace),
         "trace": [[round(a, 4), round(b, 6)] for a, b in trace],
+        "certified": bool(res.certified),
+        "joint_steps": int(res.joint_steps),
+        "stationarity": float(res.stationarity),
+        "solver_time_s": float(res.time_s),
+        "max_px": float(res.errors.max()),
+        "mean_px": float(res.errors[np.isfinite(res.errors)].mean()),
+        "hit_max_sweeps": res.sweeps >= max_sweeps and not res.certified,
     }
-    if res is not None:
-        capped = capped or bool(res.time_limited)
-        out["capped"] = capped
-        out.update(
-            certified=bool(res.certified),
-            joint_steps=int(res.joint_steps),
-            stationarity=float(res.stationarity),
-            solver_time_s=float(res.time_s),
-            max_px=float(res.errors.max()),
-            mean_px=float(res.errors[np.isfinite(res.errors)].mean()),
-            hit_max_sweeps=res.sweeps >= max_sweeps and not res.certified,
-        )
-    else:
-        out.update(certified=False, max_px=trace[-1][1] if trace else None, mean_px=None)
     sweep_times = np.diff([0.0] + [a for a, _ in trace])
     out["time_per_sweep_s"] = float(total / max(len(trace), 1))
     out["median_sweep_s"] = float(np.median(sweep_times)) if trace else None
