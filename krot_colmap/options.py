@@ -16,14 +16,6 @@ class SolverOptions:
     stall_rel : a sweep that lowers the max error by less than this fraction
         counts as a stall and hands over to joint descent steps.
     joint_steps : joint descent steps per stall.
-    joint_work : a stall's joint steps also end once the estimated cost of
-        their min-norm points reaches this many plain sweeps (0: only
-        ``joint_steps`` ends them).  On large scenes thousands of pieces crowd
-        at the max and a joint step's min-norm point, which grows as the cube
-        of its band, costs many sweeps; sweeps between short joint phases then
-        make more progress than long phases.  The estimate counts observations
-        and pieces, not seconds, so the result is the same on any machine
-        (:data:`krot_colmap.solver.SWEEP_NS_PER_OBS`).
     cert_eps : relative tolerance of the active set of the certificate; a
         certificate at ``cert_eps`` bounds the optimum from below by
         ``(1 - cert_eps)`` times the final max error.
@@ -61,7 +53,6 @@ class SolverOptions:
     max_sweeps: int = 500
     stall_rel: float = 1e-3
     joint_steps: int = 100
-    joint_work: float = 3.0
     cert_eps: float = 5e-4
     cert_tol: float = 4e-5
     zero_px: float = 1e-7

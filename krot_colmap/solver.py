@@ -5,10 +5,9 @@ correct a start that is wrong at large scale.  Then each sweep triangulates
 every point and resects every image with FDM.
 When a sweep lowers the max error by less than ``stall_rel`` the solver takes
 joint descent steps over all variables (:mod:`krot_colmap.kernels.joint`),
-which leave the stall (at most ``joint_steps`` of them, and no more than
-``joint_work`` sweeps' worth of estimated work), and it stops only when the
-joint certificate holds: zero in the hull of the normalised gradients of the
-pieces within ``cert_eps`` of the maximum.
+which leave the stall, and it stops only when the joint certificate holds: zero
+in the hull of the normalised gradients of the pieces within ``cert_eps`` of the
+maximum.
 """
 
 from __future__ import annotations
@@ -37,16 +36,6 @@ from .options import SolverOptions
 from .problem import Problem
 
 logger = logging.getLogger(__name__)
-
-# The cost model of ``SolverOptions.joint_work``, in nanoseconds measured on the
-# 2-core development machine (only their ratio matters): a plain sweep per
-# observation (468 ns on 2.0 M observations, 959 ns on 12 k), and a joint
-# step's min-norm point per cube of its pieces (0.52 s at 1,674 pieces).  Only
-# the min-norm point is counted: the rest of a joint step is cheap next to a
-# sweep, and the small, ill-conditioned scenes that need long joint phases
-# (lund-street) have small bands.
-SWEEP_NS_PER_OBS = 500.0
-JOINT_NS_PER_PIECE3 = 0.11
 
 
 @dataclass
@@ -139,7 +128,6 @@ class _Joint:
         self.last_weights = np.empty(0)
         self.stamp = np.zeros(problem.n_obs, dtype=np.int64)  # scratch of moved_observations
         self.tag = 0
-        self.cost_ns = 0.0  # estimated cost of the last min-norm point (see SWEEP_NS_PER_OBS)
 
     def min_norm(self, t, X, err, eps):
         """The certificate's min-norm point on the pieces within ``eps`` of the max:
@@ -178,12 +166,10 @@ class _Joint:
     def step(self, t, X, err, eps, tol):
         """One joint step in place unless certified; returns (min-norm residual, moved?).
 
-        ``err`` is updated in place at the observations the step moves; the
-        estimated cost of its min-norm point is left in ``cost_ns``.
+        ``err`` is updated in place at the observations the step moves.
         """
         p = self.p
         obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps)
-        self.cost_ns = JOINT_NS_PER_PIECE3 * float(obs.size) ** 3
         if obs.size == 0 or mnorm <= tol:
             return mnorm, False
         dt = np.zeros_like(t)
@@ -285,19 +271,16 @@ def solve(
             # epsilon schedule: wide bands give long steps; the certificate is
             # taken only at the narrowest band, cert_eps
             eps_j = max(opts.cert_eps, opts.joint_eps)
-            budget_ns = opts.joint_work * SWEEP_NS_PER_OBS * p.n_obs if opts.joint_work > 0 else np.inf
-            spent_ns = 0.0
             for _ in range(opts.joint_steps):
                 mnorm, moved = joint.step(t, X, err, eps_j, opts.cert_tol)  # updates err
                 result.joint_steps += 1
-                spent_ns += joint.cost_ns
                 f = float(err.max())
                 if mnorm <= opts.cert_tol or not moved:
                     if eps_j <= opts.cert_eps:
                         done = mnorm <= opts.cert_tol  # certified
                         break
                     eps_j = max(opts.cert_eps, eps_j / 4.0)
-                if time.perf_counter() > deadline or spent_ns > budget_ns:
+                if time.perf_counter() > deadline:
                     break
         result.sweeps = sweep
         result.history.append(f)

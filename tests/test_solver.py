@@ -98,21 +98,6 @@ def test_lund_street_ill_conditioned_forward_motion_reaches_the_optimum():
     _assert_within_0p1_percent(p, result, "2")
 
 
-def test_a_small_joint_work_budget_shortens_the_joint_phases_and_still_certifies():
-    """``joint_work`` ends a stall's joint steps once their estimated cost reaches
-    that many sweeps: a tiny budget leaves one step per stall, and the solve still
-    reaches the certified optimum."""
-    ex = extract(read_model(SAMPLES / "sacre-coeur"))
-    p = ex.problem
-    t0, X0 = initial_solution(p)
-    short = solve(p, t0, X0, SolverOptions(joint_work=1e-12))
-    _assert_within_0p1_percent(p, short, "2")
-    assert short.certified
-    assert 0 < short.joint_steps <= short.sweeps  # one step per stall at most
-    unlimited = solve(p, t0, X0, SolverOptions(joint_work=0.0))
-    assert unlimited.joint_steps > unlimited.sweeps  # phases of several steps: the budget mattered
-
-
 def test_a_small_band_cap_narrows_the_band_and_still_certifies():
     """``band_pieces`` narrows the joint steps' band (not below ``cert_eps``); the
     solve still reaches the certified optimum."""
