@@ -2,8 +2,8 @@
 
 It must give the serial line search's step and value bit for bit for any
 chunking (the chunks' maxima are combined with the scan's tie rule, and the
-observations it leaves out of the refinement can never be the max there), and
-that step must be the dense-scan minimum of ``tests/naive.py``.
+trials are the serial search's), and that step must be the dense-scan minimum
+of ``tests/naive.py``.
 """
 
 from __future__ import annotations
@@ -57,23 +57,3 @@ def test_wide_equals_serial_and_the_dense_minimum(norm, depth_bounded):
         amax = naive.alpha_limit(z, w)
         a_d, f_d = naive.line_min_dense(u0, u1, z, w, norm, amax if math.isfinite(amax) else 20.0 * max(alpha, 1.0))
         assert f <= f_d * (1.0 + 1e-6), (trial, n, f, f_d)
-
-
-def test_keep_mask_keeps_every_maximal_piece():
-    """On a bracket, every observation that is the max at some point of it is kept."""
-    rng = np.random.default_rng(4100)
-    for norm in NORMS:
-        u0, u1, z, w = _line(rng, 2000, norm, False)
-        alpha = line_search.line_search(
-            u0.copy(), u1.copy(), z.copy(), w.copy(), 2000, norm, 0.0, fdm.LS_REL_TOL, fdm.LS_MAX_ITER
-        )[0]
-        lo, hi = 0.5 * alpha, 1.5 * alpha
-        grid = np.linspace(lo, hi, 401)
-        vals = np.stack([naive.line_values(u0[i : i + 1], u1[i : i + 1], z[i : i + 1], w[i : i + 1], norm, grid)
-                         for i in range(2000)])  # fmt: skip
-        on_top = np.unique(vals.argmax(axis=0))
-        bound = vals.max(axis=0).min()  # min f on the grid >= min f on the bracket
-        keep = np.zeros(2000, dtype=bool)
-        wide_line_search._keep_mask(u0, u1, z, w, 2000, norm, lo, hi, bound * (1 - 1e-9), keep)
-        assert keep[on_top].all()
-        assert keep.sum() < 2000  # it does leave pieces out

@@ -203,6 +203,38 @@ def line_search(u0, u1, z, w, n, norm, alpha_hint, rel_tol, max_iter):
 
 
 @jit
+def pair_minimum(u0, u1, z, w, norm, ia, qa, ib, qb, lo, hi, rel_tol):
+    """The next candidate of :func:`refine`: where ``max(piece a, piece b)`` is least
+    on ``[lo, hi]``, and that value (a lower bound of ``f`` there).  The same
+    computation as inside :func:`refine`, which keeps its own copy inline (the
+    triangulation kernel's hot path: calling this from it read 1 % slower); used
+    by the parallel refinement of :mod:`wide_line_search`.
+
+    Piece ``a`` is maximal at ``lo`` (decreasing), piece ``b`` at ``hi``
+    (increasing).  Returns ``(alpha, value)``; ``(midpoint, -inf)`` when the
+    candidate falls outside the open bracket.
+    """
+    if ia == ib and qa == qb:
+        ac = _stationary(u0, u1, z, w, norm, ia, qa, lo, hi, rel_tol)
+        mv = _piece(u0, u1, z, w, norm, ia, qa, ac)[0]
+    else:
+        ac = _crossing(u0, u1, z, w, norm, ia, qa, ib, qb, lo, hi, rel_tol)
+        va, sa = _piece(u0, u1, z, w, norm, ia, qa, ac)
+        vb, sb = _piece(u0, u1, z, w, norm, ib, qb, ac)
+        mv = max(va, vb)
+        if sa > 0.0 and sb > 0.0:
+            # the decreasing piece turned before the crossing: its own minimum
+            ac = _stationary(u0, u1, z, w, norm, ia, qa, lo, ac, rel_tol)
+            mv = _piece(u0, u1, z, w, norm, ia, qa, ac)[0]
+        elif sa < 0.0 and sb < 0.0:
+            ac = _stationary(u0, u1, z, w, norm, ib, qb, ac, hi, rel_tol)
+            mv = _piece(u0, u1, z, w, norm, ib, qb, ac)[0]
+    if not (lo < ac < hi):
+        return 0.5 * (lo + hi), -np.inf
+    return ac, mv
+
+
+@jit
 def refine(u0, u1, z, w, n, norm, lo, hi, ia, qa, ib, qb, best_a, best_f, rel_tol, max_iter):
     """The minimum of ``f`` in a bracket ``[lo, hi]`` (see :func:`line_search`).
 
