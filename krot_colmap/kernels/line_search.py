@@ -207,8 +207,9 @@ def pair_minimum(u0, u1, z, w, norm, ia, qa, ib, qb, lo, hi, rel_tol):
     """The next candidate of :func:`refine`: where ``max(piece a, piece b)`` is least
     on ``[lo, hi]``, and that value (a lower bound of ``f`` there).  The same
     computation as inside :func:`refine`, which keeps its own copy inline (the
-    triangulation kernel's hot path: calling this from it read 1 % slower); used
-    by the parallel refinement of :mod:`wide_line_search`.
+    triangulation kernel's hot path: calling this from it read 1-2 % slower, also
+    with numba's IR inlining); used by the parallel refinement of
+    :mod:`wide_line_search`.
 
     Piece ``a`` is maximal at ``lo`` (decreasing), piece ``b`` at ``hi``
     (increasing).  Returns ``(alpha, value)``; ``(midpoint, -inf)`` when the
