@@ -16,9 +16,9 @@ import math
 import numpy as np
 
 from ._jit import jit
-from .kkt import kkt_polish, row_at
+from .kkt import kkt_polish
 from .line_search import line_search
-from .meb import meb_center
+from .meb import meb_center_xyz
 from .residuals import norm_value, num_pieces, piece_signs
 
 FDM_EPS_START = 1e-2
@@ -34,11 +34,13 @@ POLISH_BAND = 1e-2
 
 
 @jit
-def _max_residual(A, b, c, d, n, x, norm):
-    """Max residual at ``x`` (``inf`` if a depth is not positive)."""
+def _max_residual(A, b, c, d, n, x0, x1, x2, norm):
+    """Max residual at ``(x0, x1, x2)`` (``inf`` if a depth is not positive)."""
     f = -np.inf
     for i in range(n):
-        u0, u1, z = row_at(A, b, c, d, i, x)
+        u0 = A[i, 0, 0] * x0 + A[i, 0, 1] * x1 + A[i, 0, 2] * x2 + b[i, 0]
+        u1 = A[i, 1, 0] * x0 + A[i, 1, 1] * x1 + A[i, 1, 2] * x2 + b[i, 1]
+        z = c[i, 0] * x0 + c[i, 1] * x1 + c[i, 2] * x2 + d[i]
         if z <= 0.0:
             return np.inf
         f = max(f, norm_value(u0, u1, norm) / z)
@@ -70,7 +72,7 @@ def linear_start(A, b, c, d, n, x, norm):
         n11 += w * (a1 * a1 + e1 * e1)
         n12 += w * (a1 * a2 + e1 * e2)
         n22 += w * (a2 * a2 + e2 * e2)
-    f = _max_residual(A, b, c, d, n, x, norm)
+    f = _max_residual(A, b, c, d, n, x[0], x[1], x[2], norm)
     # Cramer's rule; a singular system keeps the start
     c00 = n11 * n22 - n12 * n12
     c01 = n12 * n02 - n01 * n22
@@ -82,15 +84,11 @@ def linear_start(A, b, c, d, n, x, norm):
     y0 = (r0 * c00 + n01 * (r2 * n12 - r1 * n22) + n02 * (r1 * n12 - r2 * n11)) / det
     y1 = (n00 * (r1 * n22 - r2 * n12) + r0 * c01 + n02 * (r2 * n01 - r1 * n02)) / det
     y2 = (n00 * (r2 * n11 - r1 * n12) + n01 * (r1 * n02 - r2 * n01) + r0 * c02) / det
-    y = np.empty(3)
-    y[0] = y0
-    y[1] = y1
-    y[2] = y2
-    f_y = _max_residual(A, b, c, d, n, y, norm)
+    f_y = _max_residual(A, b, c, d, n, y0, y1, y2, norm)
     if f_y < f:
-        x[0] = y[0]
-        x[1] = y[1]
-        x[2] = y[2]
+        x[0] = y0
+        x[1] = y1
+        x[2] = y2
         return f_y
     return f
 
@@ -120,9 +118,9 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
     u1 = np.empty((n, 2))
     z = np.empty(n)
     w = np.empty(n)
-    m = np.empty(3)
-    xp1 = x.copy()  # position after the previous step
-    xp2 = x.copy()  # two steps back
+    # positions after the previous step and two steps back
+    p10, p11, p12 = x[0], x[1], x[2]
+    p20, p21, p22 = x[0], x[1], x[2]
     eps = eps_start
     alpha_hint = 0.0
     next_polish = 2  # FDM step count of the next scheduled KKT polish
@@ -170,7 +168,7 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
                 k += 1
         if k == 0:
             break
-        mn = meb_center(G, k, m)
+        mn, m0, m1, m2 = meb_center_xyz(G, k)
         if POLISH and (mn <= tol_center or steps == next_polish):
             # the band's pieces hold the origin in their hull, or a scheduled
             # try: solve the KKT system of the largest pieces
@@ -184,9 +182,9 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
                 break
             eps = max(eps * 0.1, eps_min)
             continue
-        d0 = m[0] / mn
-        d1 = m[1] / mn
-        d2 = m[2] / mn
+        d0 = m0 / mn
+        d1 = m1 / mn
+        d2 = m2 / mn
         for i in range(n):
             u1[i, 0] = A[i, 0, 0] * d0 + A[i, 0, 1] * d1 + A[i, 0, 2] * d2
             u1[i, 1] = A[i, 1, 0] * d0 + A[i, 1, 1] * d1 + A[i, 1, 2] * d2
@@ -208,9 +206,9 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         if steps >= 4:
             # PARTAN: search along x_k - x_{k-2}, the valley the MEB steps zigzag in
             # (from step 4: most sub-problems end in the KKT polish at step 2 or 4)
-            v0 = x[0] - xp2[0]
-            v1 = x[1] - xp2[1]
-            v2 = x[2] - xp2[2]
+            v0 = x[0] - p20
+            v1 = x[1] - p21
+            v2 = x[2] - p22
             vn = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
             if vn > 0.0:
                 v0 /= vn
@@ -231,10 +229,6 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
                     x[1] += beta * v1
                     x[2] += beta * v2
                     f = f_acc
-        xp2[0] = xp1[0]
-        xp2[1] = xp1[1]
-        xp2[2] = xp1[2]
-        xp1[0] = x[0]
-        xp1[1] = x[1]
-        xp1[2] = x[2]
+        p20, p21, p22 = p10, p11, p12
+        p10, p11, p12 = x[0], x[1], x[2]
     return f, steps + polish_steps

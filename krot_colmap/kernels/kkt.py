@@ -202,36 +202,48 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
     the polish failed (``x`` unchanged), and the Newton steps taken.
     """
     P = num_pieces(norm)
-    g = np.empty(3)
-    H = np.empty((3, 3))
+    # every float array in one allocation (the polish runs once or twice per
+    # sub-problem, and an allocation costs about as much as a Newton step's solve)
+    na = MAX_ACTIVE
+    nm = 4 + MAX_ACTIVE
+    ws = np.empty(12 + 3 + 6 * na + nm * nm + nm)
+    g = ws[0:3]
+    H = ws[3:12].reshape((3, 3))
+    xn = ws[12:15]
+    o = 15
+    val = ws[o : o + na]
+    lam = ws[o + na : o + 2 * na]
+    r = ws[o + 2 * na : o + 3 * na]
+    G = ws[o + 3 * na : o + 6 * na].reshape((na, 3))
+    o += 6 * na
+    M = ws[o : o + nm * nm].reshape((nm, nm))
+    v = ws[o + nm * nm : o + nm * nm + nm]
     # active set: the (at most MAX_ACTIVE) largest pieces within the band
     act = np.full(MAX_ACTIVE, -1, dtype=np.int64)
-    val = np.full(MAX_ACTIVE, -np.inf)
+    val[:] = -np.inf
     thresh = f * (1.0 - band)
     for i in range(n):
         for q in range(P):
-            v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
-            if v < thresh or v <= val[MAX_ACTIVE - 1]:
+            pv = _piece_parts(A, b, c, d, x, norm, i, q)[0]
+            if pv < thresh or pv <= val[MAX_ACTIVE - 1]:
                 continue
             pos = MAX_ACTIVE - 1
-            while pos > 0 and val[pos - 1] < v:
+            while pos > 0 and val[pos - 1] < pv:
                 act[pos] = act[pos - 1]
                 val[pos] = val[pos - 1]
                 pos -= 1
             act[pos] = i * P + q
-            val[pos] = v
+            val[pos] = pv
     m = 0
     while m < MAX_ACTIVE and act[m] >= 0:
         m += 1
     if m < 2:
         return np.nan, 0
-    xn = x.copy()
+    xn[0] = x[0]
+    xn[1] = x[1]
+    xn[2] = x[2]
     gam = val[0]
-    lam = np.full(MAX_ACTIVE, 1.0 / m)
-    G = np.empty((MAX_ACTIVE, 3))
-    r = np.empty(MAX_ACTIVE)
-    M = np.empty((4 + MAX_ACTIVE, 4 + MAX_ACTIVE))
-    v = np.empty(4 + MAX_ACTIVE)
+    lam[:] = 1.0 / m
     steps = 0
     prev = np.inf  # last step length on the current active set
     while steps < NEWTON_MAX_ITER:
