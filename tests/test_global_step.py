@@ -58,6 +58,36 @@ def test_unit_weights_are_the_plain_linear_solve():
     np.testing.assert_allclose(X1, X2, rtol=1e-10, atol=1e-12)
 
 
+def test_weighted_linear_solve_matches_dense_least_squares():
+    """The Schur-complement solve against the dense normal equations built row by row:
+    minimise ``sum_i w_i^2 ||F_j (x_i a3 - a12)||^2`` with ``t_0 = 0`` and mean depth 1,
+    i.e. ``z = H^-1 s`` rescaled (``s`` the gradient of the sum of depths)."""
+    p, t, X, rng = _scene(5, noise_px=2.0, n_im=7, n_pt=60)
+    weight = rng.uniform(0.3, 3.0, p.n_obs)
+    n_t = 3 * (p.n_images - 1)
+    J = np.zeros((2 * p.n_obs, n_t + 3 * p.n_points))
+    s = np.zeros(J.shape[1])
+    for i in range(p.n_obs):
+        j, k = p.obs_image[i], p.obs_point[i]
+        x, y = p.uv[i]
+        fx, fy = p.focal[j]
+        rows = weight[i] * np.array([fx * np.array([-1.0, 0.0, x]), fy * np.array([0.0, -1.0, y])])
+        if j > 0:
+            J[2 * i : 2 * i + 2, 3 * (j - 1) : 3 * j] = rows
+            s[3 * (j - 1) + 2] += 1.0
+        J[2 * i : 2 * i + 2, n_t + 3 * k : n_t + 3 * k + 3] = rows @ p.R[j]
+        s[n_t + 3 * k : n_t + 3 * k + 3] += p.R[j][2]
+    z = np.linalg.solve(J.T @ J, s)
+    z *= p.n_obs / (s @ z)  # sum of depths = n_obs
+    t_ref = np.zeros((p.n_images, 3))
+    t_ref[1:] = z[:n_t].reshape(-1, 3)
+    X_ref = z[n_t:].reshape(-1, 3)
+    t1, X1 = weighted_linear_solve(p, weight, 0)
+    scale = np.abs(X_ref).max()
+    np.testing.assert_allclose(t1, t_ref, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(X1, X_ref, rtol=0, atol=1e-9 * scale)
+
+
 @pytest.mark.parametrize("norm", ["2", "1", "inf"])
 def test_steps_never_raise_the_max_and_undo_a_bent_start(norm):
     code = {"2": 2, "1": 1, "inf": 0}[norm]
