@@ -29,7 +29,15 @@ from .kernels.fdm import (
     LS_MAX_ITER,
     LS_REL_TOL,
 )
-from .kernels.joint import active_gradients, joint_line_search, joint_min_norm, moved_observations
+from .kernels.joint import (
+    active_gradients,
+    apply_step,
+    clear_direction,
+    joint_direction,
+    joint_line_search,
+    joint_min_norm,
+    moved_observations,
+)
 from .kernels.residuals import NORM_CODES, depths, reprojection_errors, reprojection_errors_at
 from .kernels.subproblems import intersect_points, resect_translations
 from .options import SolverOptions
@@ -126,8 +134,14 @@ class _Joint:
         self.eps_floor = opts.cert_eps
         self.last_obs = np.empty(0, dtype=np.int64)
         self.last_weights = np.empty(0)
-        self.stamp = np.zeros(problem.n_obs, dtype=np.int64)  # scratch of moved_observations
+        # scratch kept between steps: marks of moved_observations and joint_direction,
+        # and the direction, zero outside the last step's images and points
+        self.stamp = np.zeros(problem.n_obs, dtype=np.int64)
+        self.img_mark = np.zeros(problem.n_images, dtype=np.int64)
+        self.pt_mark = np.zeros(problem.n_points, dtype=np.int64)
         self.tag = 0
+        self.dt = np.zeros((problem.n_images, 3))
+        self.dX = np.zeros((problem.n_points, 3))
 
     def min_norm(self, t, X, err, eps):
         """The certificate's min-norm point on the pieces within ``eps`` of the max:
@@ -172,26 +186,24 @@ class _Joint:
         obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps)
         if obs.size == 0 or mnorm <= tol:
             return mnorm, False
-        dt = np.zeros_like(t)
-        dX = np.zeros_like(X)
-        wg = grad * (weights / mnorm)[:, None]
-        np.add.at(dt, p.obs_image[obs], wg[:, :3])
-        np.add.at(dX, p.obs_point[obs], wg[:, 3:])
-        images = np.unique(p.obs_image[obs])
-        images = images[images != self.fixed]  # the gauge image does not move
+        dt, dX = self.dt, self.dX
         self.tag += 1
+        # the gauge image does not move; only these images and points do
+        images, points = joint_direction(
+            obs, grad, weights / mnorm, p.obs_image, p.obs_point, self.fixed, dt, dX,
+            self.img_mark, self.pt_mark, self.tag,
+        )  # fmt: skip
         moved = moved_observations(
-            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, np.unique(p.obs_point[obs]),
-            self.stamp, self.tag,
+            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, points, self.stamp, self.tag
         )  # fmt: skip
         alpha, f_new = joint_line_search(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
             LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
         )  # fmt: skip
         if not alpha > 0.0 or not np.isfinite(f_new):
+            clear_direction(dt, dX, images, points)
             return mnorm, False
-        t += alpha * dt
-        X += alpha * dX
+        apply_step(t, X, dt, dX, alpha, images, points)
         reprojection_errors_at(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
         )  # fmt: skip

@@ -235,6 +235,45 @@ def test_joint_active_gradients_match_finite_differences(norm):
     assert seen_max.all()
 
 
+def test_joint_direction_and_step_match_dense_numpy():
+    """The sparse direction and update equal ``np.add.at`` into zeros and a dense
+    ``t += alpha dt`` bit for bit; the scratch is left zero for the next step."""
+    rng = np.random.default_rng(220)
+    R, focal, uv, oi, op, t, X, _ = random_scene(rng, 6, 40, noise_px=3.0)
+    n_im, n_pt = len(t), len(X)
+    img_mark = np.zeros(n_im, dtype=np.int64)
+    pt_mark = np.zeros(n_pt, dtype=np.int64)
+    dt = np.zeros((n_im, 3))
+    dX = np.zeros((n_pt, 3))
+    fixed = 2
+    for tag in range(1, 6):
+        obs = np.sort(rng.choice(len(uv), 15, replace=False)).astype(np.int64)
+        obs = np.concatenate([obs, obs[:3]])  # repeated observations (several pieces)
+        grad = rng.standard_normal((len(obs), 6))
+        grad[oi[obs] == fixed, :3] = 0.0  # as active_gradients gives them
+        coef = rng.uniform(0.1, 1.0, len(obs))
+        ref_dt = np.zeros((n_im, 3))
+        ref_dX = np.zeros((n_pt, 3))
+        np.add.at(ref_dt, oi[obs], grad[:, :3] * coef[:, None])
+        np.add.at(ref_dX, op[obs], grad[:, 3:] * coef[:, None])
+        images, points = joint.joint_direction(obs, grad, coef, oi, op, fixed, dt, dX, img_mark, pt_mark, tag)
+        ref_images = np.unique(oi[obs])
+        np.testing.assert_array_equal(images, ref_images[ref_images != fixed])
+        np.testing.assert_array_equal(points, np.unique(op[obs]))
+        np.testing.assert_array_equal(dt, ref_dt)
+        np.testing.assert_array_equal(dX, ref_dX)
+        alpha = float(rng.uniform(0.01, 0.1))
+        t_ref = t + alpha * ref_dt
+        X_ref = X + alpha * ref_dX
+        if tag % 2:
+            joint.apply_step(t, X, dt, dX, alpha, images, points)
+            np.testing.assert_array_equal(t, t_ref)
+            np.testing.assert_array_equal(X, X_ref)
+        else:  # a step not taken: only the scratch is cleared
+            joint.clear_direction(dt, dX, images, points)
+        assert not dt.any() and not dX.any()
+
+
 @pytest.mark.parametrize("norm", NORMS, ids=NORM_IDS)
 def test_joint_active_gradients_threshold(norm):
     """Exactly the pieces at or above ``thresh`` among ``cand`` come back."""

@@ -158,6 +158,90 @@ def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
 
 
 @jit
+def joint_direction(obs, grad, coef, obs_image, obs_point, fixed_image, dt, dX, img_mark, pt_mark, tag):
+    """The joint step's direction ``sum_a coef_a grad_a``, written only where it is not zero.
+
+    Parameters
+    ----------
+    obs : (K,) int64, grad : (K, 6) from :func:`active_gradients`.
+    coef : (K,) float64 weight of each gradient.
+    obs_image, obs_point : (n_obs,) int64.  fixed_image : int, left out of the images.
+    dt : (n_images, 3), dX : (n_points, 3) float64: entries of the images and
+        points of ``obs`` are overwritten with the direction, the others are not
+        touched (the caller keeps them zero).
+    img_mark : (n_images,) int64, pt_mark : (n_points,) int64 scratch kept
+        between calls, entries < ``tag``.
+    tag : int, a value not yet in the marks.
+
+    Returns
+    -------
+    images : (a,) int64 the images that move (not ``fixed_image``), sorted.
+    points : (b,) int64 the points that move, sorted.
+    """
+    K = obs.shape[0]
+    images = np.empty(K, dtype=np.int64)
+    points = np.empty(K, dtype=np.int64)
+    n_img = 0
+    n_pt = 0
+    for a in range(K):
+        j = obs_image[obs[a]]
+        k = obs_point[obs[a]]
+        if img_mark[j] != tag:
+            img_mark[j] = tag
+            dt[j, 0] = 0.0
+            dt[j, 1] = 0.0
+            dt[j, 2] = 0.0
+            if j != fixed_image:
+                images[n_img] = j
+                n_img += 1
+        if pt_mark[k] != tag:
+            pt_mark[k] = tag
+            dX[k, 0] = 0.0
+            dX[k, 1] = 0.0
+            dX[k, 2] = 0.0
+            points[n_pt] = k
+            n_pt += 1
+        # in obs order, as np.add.at into zeros: the same sums bit for bit
+        for e in range(3):
+            dt[j, e] += grad[a, e] * coef[a]
+            dX[k, e] += grad[a, 3 + e] * coef[a]
+    return np.sort(images[:n_img]), np.sort(points[:n_pt])
+
+
+@jit
+def apply_step(t, X, dt, dX, alpha, images, points):
+    """``t += alpha dt``, ``X += alpha dX`` at the given images and points (elsewhere the
+    direction is zero), then the direction there back to zero.
+
+    Parameters
+    ----------
+    t : (n_images, 3), X : (n_points, 3) float64, updated.
+    dt, dX : the direction, as written by :func:`joint_direction`; zeroed at those rows.
+    alpha : float.  images, points : (a,), (b,) int64.
+    """
+    for r in range(images.shape[0]):
+        j = images[r]
+        for e in range(3):
+            t[j, e] += alpha * dt[j, e]
+    for r in range(points.shape[0]):
+        k = points[r]
+        for e in range(3):
+            X[k, e] += alpha * dX[k, e]
+    clear_direction(dt, dX, images, points)
+
+
+@jit
+def clear_direction(dt, dX, images, points):
+    """Zero ``dt`` at ``images`` and ``dX`` at ``points``."""
+    for r in range(images.shape[0]):
+        for e in range(3):
+            dt[images[r], e] = 0.0
+    for r in range(points.shape[0]):
+        for e in range(3):
+            dX[points[r], e] = 0.0
+
+
+@jit
 def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points, stamp, tag):
     """Observations of the given images and points, each once (in no set order).
 
