@@ -35,35 +35,22 @@ def _obs_normal(focal, uv, i, j, wt, out):
     out[2, 2] = fx2 * x * x + fy2 * y * y
 
 
-@jit
-def _inv3(M):
-    """Inverse of a 3x3 matrix by cofactors (no LAPACK needed)."""
-    inv = np.empty((3, 3))
-    inv[0, 0] = M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]
-    inv[0, 1] = M[0, 2] * M[2, 1] - M[0, 1] * M[2, 2]
-    inv[0, 2] = M[0, 1] * M[1, 2] - M[0, 2] * M[1, 1]
-    inv[1, 0] = M[1, 2] * M[2, 0] - M[1, 0] * M[2, 2]
-    inv[1, 1] = M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
-    inv[1, 2] = M[0, 2] * M[1, 0] - M[0, 0] * M[1, 2]
-    inv[2, 0] = M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]
-    inv[2, 1] = M[0, 1] * M[2, 0] - M[0, 0] * M[2, 1]
-    inv[2, 2] = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    det = M[0, 0] * inv[0, 0] + M[0, 1] * inv[1, 0] + M[0, 2] * inv[2, 0]
-    if det == 0.0:
-        det = 1e-300
-    return inv / det
-
-
 @pjit
 def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam_index,
                  n_free, n_slots):  # fmt: skip
     """Reduced normal equations in the free translations.
 
-    In parallel without locks: each thread owns the rows of the free images
-    ``c`` with ``c % n_slots == slot``, walks every point (the per-point
-    3x3 work is repeated per thread, the n^2 block updates are split), and
-    adds only to its own rows, in point order: the result is the same bit for
-    bit with any number of threads.
+    Two parallel passes without locks.  First every point on its own (a
+    ``prange`` over points): its 3x3 block, inverted, and the two weighted rows
+    of each of its observations.  Then each thread owns the rows of the free
+    images ``c`` with ``c % n_slots == slot``, walks every point and adds the
+    point's n^2 coupling blocks to its own rows only, in point order: the
+    result is the same bit for bit with any number of threads.
+
+    Per observation ``B = diag(a_x, a_y) [[1, 0, -x], [0, 1, -y]]`` (the rows in
+    ``a = R X + t``, up to sign), ``J = B R`` (2x3), the point block is
+    ``sum J^T J`` and the coupling block ``H_tk = B^T J``; so a block
+    ``H_tk1 H_kk^-1 H_tk2^T`` is ``B1^T (J1 H_kk^-1 J2^T) B2`` through a 2x2 core.
 
     Parameters
     ----------
@@ -86,10 +73,15 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     rhs = np.zeros(m)
     Hkk_inv = np.empty((n_points, 3, 3))
     sk_all = np.empty((n_points, 3))
+    hs_all = np.empty((n_points, 3))
+    # per observation, in pt_obs order: diag(a_x, a_y) J (6 entries) and (x, y)
+    rows = np.empty((pt_obs.shape[0], 8))
+    for k in prange(n_points):
+        _point_pass(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, k, rows, Hkk_inv, sk_all, hs_all)
     n_slots = max(min(n_slots, n_free), 1)
     for slot in prange(n_slots):
-        _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index,
-                    slot, n_slots, S, rhs, Hkk_inv, sk_all)  # fmt: skip
+        _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
+                    rows, Hkk_inv, hs_all, S, rhs)  # fmt: skip
     for r in prange(m):  # S is symmetric: the upper blocks were summed, copy them down
         for c in range((r // 3) * 3):
             S[r, c] = S[c, r]
@@ -97,31 +89,80 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
 
 
 @jit
-def _obs_rows(R, focal, uv, i, j, wt, Jx, r):
-    """The two weighted linear rows of observation ``i`` in the point ``X``, into ``Jx[r]``.
-
-    Rows ``w f_x (R_0 - x R_2)`` and ``w f_y (R_1 - y R_2)`` (``B R`` with ``B``
-    the rows in ``a = R X + t``: ``B^T B`` is :func:`_obs_normal`).
-    """
-    ax = wt * focal[j, 0]
-    ay = wt * focal[j, 1]
-    x = uv[i, 0]
-    y = uv[i, 1]
+def _point_pass(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, k, rows, Hkk_inv, sk_all, hs_all):
+    """Point ``k`` of :func:`schur_system`'s first pass: ``H_kk^-1``, ``s_k``,
+    ``H_kk^-1 s_k`` and, per observation, the scaled rows ``diag(a_x, a_y) J`` and ``(x, y)``."""
+    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+    s0 = s1 = s2 = 0.0
+    for e in range(pt_ptr[k], pt_ptr[k + 1]):
+        i = pt_obs[e]
+        j = obs_image[i]
+        ax = weight[i] * focal[j, 0]
+        ay = weight[i] * focal[j, 1]
+        x = uv[i, 0]
+        y = uv[i, 1]
+        # J rows: a_x (R_0 - x R_2), a_y (R_1 - y R_2)
+        p0 = ax * (R[j, 0, 0] - x * R[j, 2, 0])
+        p1 = ax * (R[j, 0, 1] - x * R[j, 2, 1])
+        p2 = ax * (R[j, 0, 2] - x * R[j, 2, 2])
+        q0 = ay * (R[j, 1, 0] - y * R[j, 2, 0])
+        q1 = ay * (R[j, 1, 1] - y * R[j, 2, 1])
+        q2 = ay * (R[j, 1, 2] - y * R[j, 2, 2])
+        h00 += p0 * p0 + q0 * q0
+        h01 += p0 * p1 + q0 * q1
+        h02 += p0 * p2 + q0 * q2
+        h11 += p1 * p1 + q1 * q1
+        h12 += p1 * p2 + q1 * q2
+        h22 += p2 * p2 + q2 * q2
+        s0 += R[j, 2, 0]
+        s1 += R[j, 2, 1]
+        s2 += R[j, 2, 2]
+        rows[e, 0] = ax * p0
+        rows[e, 1] = ax * p1
+        rows[e, 2] = ax * p2
+        rows[e, 3] = ay * q0
+        rows[e, 4] = ay * q1
+        rows[e, 5] = ay * q2
+        rows[e, 6] = x
+        rows[e, 7] = y
+    reg = 1e-14 * (h00 + h11 + h22) + 1e-300
+    _inv3_sym(h00 + reg, h01, h02, h11 + reg, h12, h22 + reg, Hkk_inv[k])
+    sk_all[k, 0] = s0
+    sk_all[k, 1] = s1
+    sk_all[k, 2] = s2
+    H = Hkk_inv[k]
     for a in range(3):
-        Jx[r, 0, a] = ax * (R[j, 0, a] - x * R[j, 2, a])
-        Jx[r, 1, a] = ay * (R[j, 1, a] - y * R[j, 2, a])
-    return ax, ay
+        hs_all[k, a] = H[a, 0] * s0 + H[a, 1] * s1 + H[a, 2] * s2
 
 
 @jit
-def _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
-                S, rhs, Hkk_inv, sk_all):  # fmt: skip
-    """The rows of :func:`schur_system` owned by ``slot`` (free images ``c % n_slots == slot``);
-    slot 0 also writes the point blocks ``Hkk_inv`` and ``sk_all``.
+def _inv3_sym(m00, m01, m02, m11, m12, m22, out):
+    """Inverse of the symmetric 3x3 matrix ``[[m00, m01, m02], [., m11, m12], [., ., m22]]``
+    by cofactors, into ``out`` (3, 3)."""
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m02 * m01 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    if det == 0.0:
+        det = 1e-300
+    out[0, 0] = c00 / det
+    out[0, 1] = c01 / det
+    out[0, 2] = c02 / det
+    out[1, 0] = c01 / det
+    out[1, 1] = c11 / det
+    out[1, 2] = c12 / det
+    out[2, 0] = c02 / det
+    out[2, 1] = c12 / det
+    out[2, 2] = c22 / det
 
-    Per observation the point block is ``J^T J`` with ``J = B R`` (2x3) and the
-    coupling block ``H_tk = B^T J`` (rank 2): both from the two rows of ``J``.
-    """
+
+@jit
+def _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
+                rows, Hkk_inv, hs_all, S, rhs):  # fmt: skip
+    """The rows of :func:`schur_system` owned by ``slot`` (free images ``c % n_slots == slot``)."""
     n_points = pt_ptr.shape[0] - 1
     # camera diagonal blocks and their part of s
     BtB = np.empty((3, 3))
@@ -135,91 +176,54 @@ def _schur_rows(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot
             for b in range(3):
                 S[3 * c + a, 3 * c + b] += BtB[a, b]
         rhs[3 * c + 2] += 1.0
-    longest = 0
     for k in range(n_points):
-        longest = max(longest, pt_ptr[k + 1] - pt_ptr[k])
-    # scratch for one point, reused: J rows, blocks (t_j, X_k), Htk Hinv, Hkk
-    Jx = np.empty((longest, 2, 3))
-    Htk = np.empty((longest, 3, 3))
-    left = np.empty((longest, 3, 3))
-    Hkk = np.empty((3, 3))
-    for k in range(n_points):
-        lo = pt_ptr[k]
-        hi = pt_ptr[k + 1]
-        n = hi - lo
-        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
-        s0 = s1 = s2 = 0.0
-        for r in range(n):
-            i = pt_obs[lo + r]
-            j = obs_image[i]
-            ax, ay = _obs_rows(R, focal, uv, i, j, weight[i], Jx, r)
-            x = uv[i, 0]
-            y = uv[i, 1]
-            p0, p1, p2 = Jx[r, 0, 0], Jx[r, 0, 1], Jx[r, 0, 2]
-            q0, q1, q2 = Jx[r, 1, 0], Jx[r, 1, 1], Jx[r, 1, 2]
-            for b in range(3):
-                u = ax * Jx[r, 0, b]
-                v = ay * Jx[r, 1, b]
-                Htk[r, 0, b] = u
-                Htk[r, 1, b] = v
-                Htk[r, 2, b] = -x * u - y * v
-            h00 += p0 * p0 + q0 * q0
-            h01 += p0 * p1 + q0 * q1
-            h02 += p0 * p2 + q0 * q2
-            h11 += p1 * p1 + q1 * q1
-            h12 += p1 * p2 + q1 * q2
-            h22 += p2 * p2 + q2 * q2
-            s0 += R[j, 2, 0]
-            s1 += R[j, 2, 1]
-            s2 += R[j, 2, 2]
-        reg = 1e-14 * (h00 + h11 + h22) + 1e-300
-        Hkk[0, 0] = h00 + reg
-        Hkk[0, 1] = h01
-        Hkk[0, 2] = h02
-        Hkk[1, 0] = h01
-        Hkk[1, 1] = h11 + reg
-        Hkk[1, 2] = h12
-        Hkk[2, 0] = h02
-        Hkk[2, 1] = h12
-        Hkk[2, 2] = h22 + reg
-        Hinv = _inv3(Hkk)
-        if slot == 0:
-            Hkk_inv[k] = Hinv
-            sk_all[k, 0] = s0
-            sk_all[k, 1] = s1
-            sk_all[k, 2] = s2
-        hs0 = Hinv[0, 0] * s0 + Hinv[0, 1] * s1 + Hinv[0, 2] * s2
-        hs1 = Hinv[1, 0] * s0 + Hinv[1, 1] * s1 + Hinv[1, 2] * s2
-        hs2 = Hinv[2, 0] * s0 + Hinv[2, 1] * s1 + Hinv[2, 2] * s2
-        # left[r] = Htk[r] Hinv, once per owned observation; then the n^2 blocks
-        # left[r1] Htk[r2]^T with explicit loops (3x3 products through BLAS
-        # cost more in call overhead than in arithmetic)
-        for r1 in range(n):
-            c1 = cam_index[obs_image[pt_obs[lo + r1]]]
+        H = Hkk_inv[k]
+        hs0 = hs_all[k, 0]
+        hs1 = hs_all[k, 1]
+        hs2 = hs_all[k, 2]
+        for e1 in range(pt_ptr[k], pt_ptr[k + 1]):
+            c1 = cam_index[obs_image[pt_obs[e1]]]
             if c1 < 0 or c1 % n_slots != slot:
                 continue
-            for a in range(3):
-                for b in range(3):
-                    left[r1, a, b] = (Htk[r1, a, 0] * Hinv[0, b] + Htk[r1, a, 1] * Hinv[1, b]
-                                      + Htk[r1, a, 2] * Hinv[2, b])  # fmt: skip
-        for r1 in range(n):
-            j1 = obs_image[pt_obs[lo + r1]]
-            c1 = cam_index[j1]
-            if c1 < 0 or c1 % n_slots != slot:
-                continue
-            for a in range(3):
-                rhs[3 * c1 + a] -= Htk[r1, a, 0] * hs0 + Htk[r1, a, 1] * hs1 + Htk[r1, a, 2] * hs2
-            for r2 in range(n):
-                j2 = obs_image[pt_obs[lo + r2]]
-                c2 = cam_index[j2]
+            x1 = rows[e1, 6]
+            y1 = rows[e1, 7]
+            # rhs -= H_tk1 H^-1 s_k = B1^T (J1' hs)
+            g0 = rows[e1, 0] * hs0 + rows[e1, 1] * hs1 + rows[e1, 2] * hs2
+            g1 = rows[e1, 3] * hs0 + rows[e1, 4] * hs1 + rows[e1, 5] * hs2
+            rhs[3 * c1] -= g0
+            rhs[3 * c1 + 1] -= g1
+            rhs[3 * c1 + 2] -= -x1 * g0 - y1 * g1
+            # M = J1' H^-1 (2x3), once per owned observation
+            m00 = rows[e1, 0] * H[0, 0] + rows[e1, 1] * H[1, 0] + rows[e1, 2] * H[2, 0]
+            m01 = rows[e1, 0] * H[0, 1] + rows[e1, 1] * H[1, 1] + rows[e1, 2] * H[2, 1]
+            m02 = rows[e1, 0] * H[0, 2] + rows[e1, 1] * H[1, 2] + rows[e1, 2] * H[2, 2]
+            m10 = rows[e1, 3] * H[0, 0] + rows[e1, 4] * H[1, 0] + rows[e1, 5] * H[2, 0]
+            m11 = rows[e1, 3] * H[0, 1] + rows[e1, 4] * H[1, 1] + rows[e1, 5] * H[2, 1]
+            m12 = rows[e1, 3] * H[0, 2] + rows[e1, 4] * H[1, 2] + rows[e1, 5] * H[2, 2]
+            for e2 in range(pt_ptr[k], pt_ptr[k + 1]):
+                c2 = cam_index[obs_image[pt_obs[e2]]]
                 if c2 < c1:  # the fixed image (-1), or the lower triangle: mirrored below
                     continue
-                for a in range(3):
-                    for b in range(3):
-                        S[3 * c1 + a, 3 * c2 + b] -= (
-                            left[r1, a, 0] * Htk[r2, b, 0] + left[r1, a, 1] * Htk[r2, b, 1]
-                            + left[r1, a, 2] * Htk[r2, b, 2]
-                        )  # fmt: skip
+                # 2x2 core K = M J2'^T, then the block B1^T K B2
+                k00 = m00 * rows[e2, 0] + m01 * rows[e2, 1] + m02 * rows[e2, 2]
+                k01 = m00 * rows[e2, 3] + m01 * rows[e2, 4] + m02 * rows[e2, 5]
+                k10 = m10 * rows[e2, 0] + m11 * rows[e2, 1] + m12 * rows[e2, 2]
+                k11 = m10 * rows[e2, 3] + m11 * rows[e2, 4] + m12 * rows[e2, 5]
+                x2 = rows[e2, 6]
+                y2 = rows[e2, 7]
+                b02 = -x2 * k00 - y2 * k01
+                b12 = -x2 * k10 - y2 * k11
+                r0 = 3 * c1
+                q = 3 * c2
+                S[r0, q] -= k00
+                S[r0, q + 1] -= k01
+                S[r0, q + 2] -= b02
+                S[r0 + 1, q] -= k10
+                S[r0 + 1, q + 1] -= k11
+                S[r0 + 1, q + 2] -= b12
+                S[r0 + 2, q] -= -x1 * k00 - y1 * k10
+                S[r0 + 2, q + 1] -= -x1 * k01 - y1 * k11
+                S[r0 + 2, q + 2] -= -x1 * b02 - y1 * b12
 
 
 @pjit
