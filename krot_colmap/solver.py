@@ -263,11 +263,11 @@ def solve(
         X_prev = X.copy()
         intersect_points(
             p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, norm,
-            *fdm_args, f_pts, it_pts,
+            *fdm_args, f_pts, it_pts, numba.get_num_threads(),
         )  # fmt: skip
         resect_translations(
             p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, -1, norm,
-            *fdm_args, f_cam, it_cam,
+            *fdm_args, f_cam, it_cam, numba.get_num_threads(),
         )  # fmt: skip
         result.fdm_steps += int(it_pts.sum() + it_cam.sum())
         if opts.extrapolate:

@@ -8,9 +8,10 @@ One command, one process tree, on this machine:
 Sections: (1) the triangulation kernel on Tower with its published poses against a
 per-point Clarabel bisection; (2) the known-rotation solve on Tower from the seed
 paper's start (``paper_init``) and from the default initialisation, 1 thread and all
-threads, timed to within 0.1 % of the certified optimum, with the peers (the convex
-bisection of ``tests/reference.py``, GLOMAP's global positioning and pycolmap bundle
-adjustment with rotations held constant) in the same run; a per-sweep profile;
+threads (each after one untimed warm-up solve), timed to within 0.1 % of the certified
+optimum, with the peers (the convex bisection of ``tests/reference.py``, GLOMAP's global
+positioning and pycolmap bundle adjustment with rotations held constant) in the same run;
+a per-sweep profile;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
 model, each in its own child process (peak RSS per size); (4) numba compilation, cold
 and warm CLI runs.  Every comparison is a ratio measured in this run.  Results go to
@@ -290,7 +291,7 @@ def bench_kernel(model_path: Path, args):
     def run_all():
         X = X0.copy()
         tic = time.perf_counter()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, 2, *fdm, f_out, it_out)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, 2, *fdm, f_out, it_out, 1)
         return time.perf_counter() - tic, X
 
     run_all()  # load from cache / compile
@@ -308,7 +309,7 @@ def bench_kernel(model_path: Path, args):
     empty = []
     for _ in range(2000):
         tic = time.perf_counter_ns()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, e_ptr, p.pt_obs, t, X1, 2, *fdm, f1, i1)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, e_ptr, p.pt_obs, t, X1, 2, *fdm, f1, i1, 1)
         empty.append(time.perf_counter_ns() - tic)
     overhead_ns = float(np.median(empty))
     per = np.empty(n_pts)
@@ -319,7 +320,7 @@ def bench_kernel(model_path: Path, args):
         obs = p.pt_obs[lo:hi]
         X1[0] = X0[k]
         tic = time.perf_counter_ns()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, ptr1, obs, t, X1, 2, *fdm, f1, i1)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, ptr1, obs, t, X1, 2, *fdm, f1, i1, 1)
         per[k] = time.perf_counter_ns() - tic
     per_us = np.maximum(per - overhead_ns, 0.0) / 1000.0
     _set_threads(_threads_all())
@@ -390,7 +391,8 @@ def sweep_profile(problem, t0, X0, n_sweeps=3):
     from krot_colmap.solver import _Joint, _normalise_scale, residuals
 
     p = problem
-    _set_threads(_threads_all())
+    n_threads = _threads_all()
+    _set_threads(n_threads)
     fdm = (FDM_EPS_START, FDM_EPS_MIN, FDM_TOL_CENTER, FDM_MAX_ITER)
     t = t0.copy()
     X = X0.copy()
@@ -403,9 +405,9 @@ def sweep_profile(problem, t0, X0, n_sweeps=3):
     iters = {"point_mean": [], "point_max": [], "camera_mean": [], "camera_max": []}
     for _ in range(n_sweeps):
         a = time.perf_counter()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, 2, *fdm, f_p, i_p)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, 2, *fdm, f_p, i_p, n_threads)
         b = time.perf_counter()
-        resect_translations(p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, 0, 2, *fdm, f_c, i_c)
+        resect_translations(p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, 0, 2, *fdm, f_c, i_c, n_threads)
         c = time.perf_counter()
         _normalise_scale(p, t, X)
         d = time.perf_counter()
@@ -521,8 +523,13 @@ def bench_tower(init_path: Path, model_path: Path, args, out_dir: Path, notes: l
     cap = args.time_cap
     out["paper_init"] = {}
     for threads in sorted({n_all, 1}, reverse=True):
+        # one untimed run first at each thread count: the first solve of a process
+        # loads the joint and global kernels from numba's cache and touches its
+        # memory for the first time (Tower, 2 threads: 1.13 s against 0.86-0.91 s after)
+        warmup = timed_solve(p, t0, X0, threads, cap, args.max_sweeps, target)
         runs = _repeat(lambda th=threads: timed_solve(p, t0, X0, th, cap, args.max_sweeps, target), args.runs, args.cheap_s)
         out["paper_init"][str(threads)] = {
+            "warmup_time_to_target_s": warmup.get("time_to_target_s"),
             "pure_sweep_s": pure_sweep_s(p, t0, X0, threads),
             "runs": len(runs),
             "time_to_target_s": _median([r.get("time_to_target_s") for r in runs]),

@@ -3,7 +3,8 @@
 ``intersect_points`` re-solves every point's minimax triangulation with the
 translations fixed, ``resect_translations`` every image's translation with the
 points fixed.  Sub-problems are independent, so a ``prange`` loop runs them on
-all threads; each writes only its own row of the output.
+all threads; each writes only its own row of the output, so the result does not
+depend on the thread count.
 """
 
 from __future__ import annotations
@@ -13,6 +14,14 @@ from numba import prange
 
 from ._jit import jit, pjit
 from .fdm import fdm_solve, linear_start
+
+# Sub-problems go to the threads in interleaved blocks (points) or one by one
+# (images): their cost drifts along the index (on Tower's first sweep after the
+# global steps the second half of the images took 3.3x the first half's time, the
+# first half of the points 1.2x the second's), which a split into contiguous
+# halves turns into idle threads.  Blocks of points keep two threads off the
+# same cache lines of X.
+POINT_BLOCK = 16
 
 
 @jit
@@ -86,7 +95,7 @@ def _fill_camera_problem(R, focal, uv, obs_point, X, j, obs, A, b, c, d):
 @pjit
 def intersect_points(
     R, focal, uv, obs_image, pt_ptr, pt_obs, t, X, norm,
-    eps_start, eps_min, tol_center, max_iter, f_out, iters_out,
+    eps_start, eps_min, tol_center, max_iter, f_out, iters_out, n_threads,
 ):  # fmt: skip
     """Minimax triangulation of every point, translations fixed (Int_k).
 
@@ -100,31 +109,37 @@ def intersect_points(
     norm : int.  eps_start, eps_min, tol_center, max_iter : FDM settings.
     f_out : (n_points,) float64 written: each point's max residual.
     iters_out : (n_points,) int64 written: FDM steps per point.
+    n_threads : int, the threads to share the points (``numba.get_num_threads()``;
+        asking for it inside a kernel would keep numba from caching the kernel).
     """
     n_points = pt_ptr.shape[0] - 1
-    for k in prange(n_points):
-        lo = pt_ptr[k]
-        n = pt_ptr[k + 1] - lo
-        A = np.empty((n, 2, 3))
-        b = np.empty((n, 2))
-        c = np.empty((n, 3))
-        d = np.empty(n)
-        _fill_point_problem(R, focal, uv, obs_image, t, pt_obs[lo : lo + n], A, b, c, d)
-        x = X[k].copy()
-        linear_start(A, b, c, d, n, x, norm)
-        f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
-        if np.isfinite(f):
-            X[k, 0] = x[0]
-            X[k, 1] = x[1]
-            X[k, 2] = x[2]
-        f_out[k] = f
-        iters_out[k] = it
+    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
+    n_chunks = max(1, min(n_threads, n_blocks))
+    for ch in prange(n_chunks):
+        for blk in range(ch, n_blocks, n_chunks):
+            for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
+                lo = pt_ptr[k]
+                n = pt_ptr[k + 1] - lo
+                A = np.empty((n, 2, 3))
+                b = np.empty((n, 2))
+                c = np.empty((n, 3))
+                d = np.empty(n)
+                _fill_point_problem(R, focal, uv, obs_image, t, pt_obs[lo : lo + n], A, b, c, d)
+                x = X[k].copy()
+                linear_start(A, b, c, d, n, x, norm)
+                f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+                if np.isfinite(f):
+                    X[k, 0] = x[0]
+                    X[k, 1] = x[1]
+                    X[k, 2] = x[2]
+                f_out[k] = f
+                iters_out[k] = it
 
 
 @pjit
 def resect_translations(
     R, focal, uv, obs_point, cam_ptr, cam_obs, X, t, fixed_image, norm,
-    eps_start, eps_min, tol_center, max_iter, f_out, iters_out,
+    eps_start, eps_min, tol_center, max_iter, f_out, iters_out, n_threads,
 ):  # fmt: skip
     """Minimax translation of every image, points fixed (Res_j).
 
@@ -138,25 +153,28 @@ def resect_translations(
         -1 for none).
     norm, eps_start, eps_min, tol_center, max_iter : as above.
     f_out : (n_images,) float64, iters_out : (n_images,) int64, written.
+    n_threads : int, as in :func:`intersect_points`.
     """
     n_images = cam_ptr.shape[0] - 1
-    for j in prange(n_images):
-        lo = cam_ptr[j]
-        n = cam_ptr[j + 1] - lo
-        if n == 0 or j == fixed_image:
-            f_out[j] = np.nan
-            iters_out[j] = 0
-            continue
-        A = np.empty((n, 2, 3))
-        b = np.empty((n, 2))
-        c = np.empty((n, 3))
-        d = np.empty(n)
-        _fill_camera_problem(R, focal, uv, obs_point, X, j, cam_obs[lo : lo + n], A, b, c, d)
-        x = t[j].copy()
-        f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
-        if np.isfinite(f):
-            t[j, 0] = x[0]
-            t[j, 1] = x[1]
-            t[j, 2] = x[2]
-        f_out[j] = f
-        iters_out[j] = it
+    n_chunks = max(1, min(n_threads, n_images))
+    for ch in prange(n_chunks):
+        for j in range(ch, n_images, n_chunks):
+            lo = cam_ptr[j]
+            n = cam_ptr[j + 1] - lo
+            if n == 0 or j == fixed_image:
+                f_out[j] = np.nan
+                iters_out[j] = 0
+                continue
+            A = np.empty((n, 2, 3))
+            b = np.empty((n, 2))
+            c = np.empty((n, 3))
+            d = np.empty(n)
+            _fill_camera_problem(R, focal, uv, obs_point, X, j, cam_obs[lo : lo + n], A, b, c, d)
+            x = t[j].copy()
+            f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+            if np.isfinite(f):
+                t[j, 0] = x[0]
+                t[j, 1] = x[1]
+                t[j, 2] = x[2]
+            f_out[j] = f
+            iters_out[j] = it
