@@ -50,7 +50,10 @@ def weighted_linear_solve(
     t = np.zeros((p.n_images, 3))
     t[free] = z.reshape(-1, 3)
     X = np.zeros((p.n_points, 3))
-    back_substitute(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, weight, t, Hkk_inv, sk, X)
+    back_substitute(
+        p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, weight, t, Hkk_inv, sk, X,
+        numba.get_num_threads(),
+    )  # fmt: skip
     dep = np.empty(p.n_obs)
     depths(p.R, p.obs_image, p.obs_point, t, X, dep)
     total = dep.sum()

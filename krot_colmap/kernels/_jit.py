@@ -21,6 +21,14 @@ import numba  # noqa: E402
 
 _FLAGS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
+# Parallel loops over points hand them to the threads in interleaved blocks of this
+# many (block b to thread b % n_threads), not in contiguous parts: the work per
+# point drifts along the index (Tower: the first half of its points holds 67 % of
+# the observations, and took 1.2x the second half's triangulation time), which
+# equal contiguous parts turn into an idle thread.  A block keeps two threads off
+# the same cache lines of the output.
+POINT_BLOCK = 16
+
 
 def jit(func):
     """Compile ``func`` as a serial kernel with the project-wide flags."""

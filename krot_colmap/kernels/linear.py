@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ._jit import jit, pjit
+from ._jit import POINT_BLOCK, jit, pjit
 
 
 @jit
@@ -40,9 +40,9 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
                  n_free, n_slots):  # fmt: skip
     """Reduced normal equations in the free translations.
 
-    Two parallel passes without locks.  First every point on its own (a
-    ``prange`` over points): its 3x3 block, inverted, and the two weighted rows
-    of each of its observations.  Then each thread owns the rows of the free
+    Two parallel passes without locks.  First every point on its own (in
+    interleaved blocks, ``POINT_BLOCK``): its 3x3 block, inverted, and the two
+    weighted rows of each of its observations.  Then each thread owns the rows of the free
     images ``c`` with ``c % n_slots == slot``, walks every point and adds the
     point's n^2 coupling blocks to its own rows only, in point order: the
     result is the same bit for bit with any number of threads.
@@ -76,8 +76,12 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     hs_all = np.empty((n_points, 3))
     # per observation, in pt_obs order: diag(a_x, a_y) J (6 entries) and (x, y)
     rows = np.empty((pt_obs.shape[0], 8))
-    for k in prange(n_points):
-        _point_pass(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, k, rows, Hkk_inv, sk_all, hs_all)
+    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
+    n_chunks = max(1, min(n_slots, n_blocks))
+    for ch in prange(n_chunks):
+        for blk in range(ch, n_blocks, n_chunks):
+            for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
+                _point_pass(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, k, rows, Hkk_inv, sk_all, hs_all)
     n_slots = max(min(n_slots, n_free), 1)
     for slot in prange(n_slots):
         _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
@@ -227,33 +231,44 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n
 
 
 @pjit
-def back_substitute(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv, sk, X):
+def back_substitute(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv, sk, X, n_threads):
     """Points from the translations: ``X_k = H_kk^-1 (s_k - H_kt t)``.
 
     Parameters
     ----------
     t : (n_images, 3) solved translations.  Hkk_inv, sk : from
         :func:`schur_system`.  X : (n_points, 3), written.
+    n_threads : int, the threads to share the points (see ``POINT_BLOCK``).
     """
     n_points = pt_ptr.shape[0] - 1
-    for k in prange(n_points):
-        v0 = sk[k, 0]
-        v1 = sk[k, 1]
-        v2 = sk[k, 2]
-        for r in range(pt_ptr[k], pt_ptr[k + 1]):
-            i = pt_obs[r]
-            j = obs_image[i]
-            # H_kt t_j = R_j^T (B^T B) t_j, with B^T B of _obs_normal
-            w2 = weight[i] * weight[i]
-            fx2 = w2 * focal[j, 0] * focal[j, 0]
-            fy2 = w2 * focal[j, 1] * focal[j, 1]
-            x = uv[i, 0]
-            y = uv[i, 1]
-            e0 = fx2 * (t[j, 0] - x * t[j, 2])
-            e1 = fy2 * (t[j, 1] - y * t[j, 2])
-            e2 = -x * e0 - y * e1
-            v0 -= R[j, 0, 0] * e0 + R[j, 1, 0] * e1 + R[j, 2, 0] * e2
-            v1 -= R[j, 0, 1] * e0 + R[j, 1, 1] * e1 + R[j, 2, 1] * e2
-            v2 -= R[j, 0, 2] * e0 + R[j, 1, 2] * e1 + R[j, 2, 2] * e2
-        for a in range(3):
-            X[k, a] = Hkk_inv[k, a, 0] * v0 + Hkk_inv[k, a, 1] * v1 + Hkk_inv[k, a, 2] * v2
+    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
+    n_chunks = max(1, min(n_threads, n_blocks))
+    for ch in prange(n_chunks):
+        for blk in range(ch, n_blocks, n_chunks):
+            for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
+                _back_substitute_point(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv, sk, X, k)
+
+
+@jit
+def _back_substitute_point(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv, sk, X, k):
+    """Point ``k`` of :func:`back_substitute`."""
+    v0 = sk[k, 0]
+    v1 = sk[k, 1]
+    v2 = sk[k, 2]
+    for r in range(pt_ptr[k], pt_ptr[k + 1]):
+        i = pt_obs[r]
+        j = obs_image[i]
+        # H_kt t_j = R_j^T (B^T B) t_j, with B^T B of _obs_normal
+        w2 = weight[i] * weight[i]
+        fx2 = w2 * focal[j, 0] * focal[j, 0]
+        fy2 = w2 * focal[j, 1] * focal[j, 1]
+        x = uv[i, 0]
+        y = uv[i, 1]
+        e0 = fx2 * (t[j, 0] - x * t[j, 2])
+        e1 = fy2 * (t[j, 1] - y * t[j, 2])
+        e2 = -x * e0 - y * e1
+        v0 -= R[j, 0, 0] * e0 + R[j, 1, 0] * e1 + R[j, 2, 0] * e2
+        v1 -= R[j, 0, 1] * e0 + R[j, 1, 1] * e1 + R[j, 2, 1] * e2
+        v2 -= R[j, 0, 2] * e0 + R[j, 1, 2] * e1 + R[j, 2, 2] * e2
+    for a in range(3):
+        X[k, a] = Hkk_inv[k, a, 0] * v0 + Hkk_inv[k, a, 1] * v1 + Hkk_inv[k, a, 2] * v2

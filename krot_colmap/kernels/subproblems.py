@@ -12,16 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ._jit import jit, pjit
+from ._jit import POINT_BLOCK, jit, pjit
 from .fdm import fdm_solve, linear_start
-
-# Sub-problems go to the threads in interleaved blocks (points) or one by one
-# (images): their cost drifts along the index (on Tower's first sweep after the
-# global steps the second half of the images took 3.3x the first half's time, the
-# first half of the points 1.2x the second's), which a split into contiguous
-# halves turns into idle threads.  Blocks of points keep two threads off the
-# same cache lines of X.
-POINT_BLOCK = 16
 
 
 @jit
@@ -156,6 +148,8 @@ def resect_translations(
     n_threads : int, as in :func:`intersect_points`.
     """
     n_images = cam_ptr.shape[0] - 1
+    # one image at a time to each thread in turn (see POINT_BLOCK): on Tower's first
+    # sweep after the global steps the second half of the images took 3.3x the first's
     n_chunks = max(1, min(n_threads, n_images))
     for ch in prange(n_chunks):
         for j in range(ch, n_images, n_chunks):
