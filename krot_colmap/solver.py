@@ -29,6 +29,7 @@ from .kernels.fdm import (
     LS_MAX_ITER,
     LS_REL_TOL,
 )
+from .kernels.band import pool_band, pool_update
 from .kernels.joint import (
     active_gradients,
     apply_step,
@@ -142,6 +143,39 @@ class _Joint:
         self.tag = 0
         self.dt = np.zeros((problem.n_images, 3))
         self.dX = np.zeros((problem.n_points, 3))
+        # the observations near the max (kernels/band.py), valid for the array
+        # self.pool_err as long as only step() changes it
+        self.pool = np.empty(0, dtype=np.int64)
+        self.pool_thresh = np.inf
+        self.pool_err = None
+        self.pool_mark = np.zeros(problem.n_obs, dtype=np.int64)
+        self.pool_tag = 0
+
+    def band(self, err, eps):
+        """``(f, obs)``: the max error and the sorted observations with ``err >= f (1 - eps)``,
+        from the pool when it holds them, else from a full scan (which rebuilds the pool
+        at twice the band's width)."""
+        if err is self.pool_err:
+            f, obs, ok = pool_band(self.pool, err, eps, self.pool_thresh)
+            if ok:
+                return f, obs
+        f = float(err.max())
+        obs = np.flatnonzero(err >= f * (1.0 - eps))
+        if np.isfinite(f):
+            self.pool_thresh = f * (1.0 - 2.0 * eps)
+            self.pool = np.flatnonzero(err >= self.pool_thresh)
+            self.pool_err = err
+        else:
+            self.pool_err = None
+        return f, obs
+
+    def max_error(self, err):
+        """``err.max()``, from the pool when it holds it."""
+        if err is self.pool_err:
+            f, _, ok = pool_band(self.pool, err, 0.0, self.pool_thresh)
+            if ok:
+                return f
+        return float(err.max())
 
     def min_norm(self, t, X, err, eps):
         """The certificate's min-norm point on the pieces within ``eps`` of the max:
@@ -152,8 +186,7 @@ class _Joint:
         pieces, and on large scenes the errors crowd at the max.
         """
         p = self.p
-        f = float(err.max())
-        cand = np.flatnonzero(err >= f * (1.0 - eps))
+        f, cand = self.band(err, eps)
         while cand.size > self.band_pieces and eps > self.eps_floor:
             eps = max(self.eps_floor, eps / 4.0)
             cand = cand[err[cand] >= f * (1.0 - eps)]
@@ -207,6 +240,9 @@ class _Joint:
         reprojection_errors_at(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
         )  # fmt: skip
+        if err is self.pool_err:
+            self.pool_tag += 1
+            self.pool = pool_update(self.pool, moved, err, self.pool_thresh, self.pool_mark, self.pool_tag)
         return mnorm, f_new < f_old
 
 
@@ -286,7 +322,7 @@ def solve(
             for _ in range(opts.joint_steps):
                 mnorm, moved = joint.step(t, X, err, eps_j, opts.cert_tol)  # updates err
                 result.joint_steps += 1
-                f = float(err.max())
+                f = joint.max_error(err)
                 if mnorm <= opts.cert_tol or not moved:
                     if eps_j <= opts.cert_eps:
                         done = mnorm <= opts.cert_tol  # certified

@@ -1,0 +1,86 @@
+"""The observations near the maximum error, kept from one joint step to the next.
+
+Every joint step needs the maximum error and the observations within a band of
+it; a scan of all the errors is serial numpy work (Tower's 170 k errors: about
+90 us a step for two maxima and the band, a seventh of a joint step at 2 threads).  A step changes only the errors of the
+observations it moves, so a *pool* of the observations at or above a threshold
+below the band is kept instead: after a step the moved ones leave it and those
+of them still at or above the threshold come back.  Every error outside the pool
+lies below the threshold, so while the pool's maximum band stays above the
+threshold the pool gives the same maximum and band as the full scan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import jit
+
+
+@jit
+def pool_band(pool, err, eps, thresh):
+    """Maximum and band ``err >= f (1 - eps)`` from the pool, if the pool holds them.
+
+    Parameters
+    ----------
+    pool : (m,) int64 sorted observations, every other error below ``thresh``.
+    err : (n_obs,) float64 errors.  eps : float, the band's relative width.
+    thresh : float, the pool's threshold.
+
+    Returns
+    -------
+    (f, band, ok) : the maximum, the sorted observations of the band, and
+    whether they are exact (``f (1 - eps) >= thresh``); when not, the full scan
+    is needed and ``band`` is empty.
+    """
+    f = -np.inf
+    for r in range(pool.shape[0]):
+        e = err[pool[r]]
+        if e > f:
+            f = e
+    lo = f * (1.0 - eps)
+    if not (lo >= thresh):
+        return f, np.empty(0, dtype=np.int64), False
+    k = 0
+    for r in range(pool.shape[0]):
+        if err[pool[r]] >= lo:
+            k += 1
+    band = np.empty(k, dtype=np.int64)
+    k = 0
+    for r in range(pool.shape[0]):
+        if err[pool[r]] >= lo:
+            band[k] = pool[r]
+            k += 1
+    return f, band, True
+
+
+@jit
+def pool_update(pool, moved, err, thresh, mark, tag):
+    """The pool after a step that changed the errors of ``moved``.
+
+    Parameters
+    ----------
+    pool : (m,) int64 sorted.  moved : (q,) int64 distinct observations whose
+        errors changed.  err : (n_obs,) float64, the new errors.
+    thresh : float, the pool's threshold.
+    mark : (n_obs,) int64 scratch kept between calls, entries < ``tag``.
+    tag : int, a value not yet in ``mark``.
+
+    Returns
+    -------
+    (m',) int64 sorted: the unmoved pool entries and the moved observations at
+    or above ``thresh``.
+    """
+    for r in range(moved.shape[0]):
+        mark[moved[r]] = tag
+    out = np.empty(pool.shape[0] + moved.shape[0], dtype=np.int64)
+    k = 0
+    for r in range(pool.shape[0]):
+        if mark[pool[r]] != tag:  # unchanged, so still at or above thresh
+            out[k] = pool[r]
+            k += 1
+    for r in range(moved.shape[0]):
+        if err[moved[r]] >= thresh:
+            out[k] = moved[r]
+            k += 1
+    return np.sort(out[:k])
