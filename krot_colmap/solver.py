@@ -161,12 +161,12 @@ class _Joint:
                 return f, obs
         f = float(err.max())
         obs = np.flatnonzero(err >= f * (1.0 - eps))
+        self.pool_err = None
         if np.isfinite(f):
             self.pool_thresh = f * (1.0 - 2.0 * eps)
             self.pool = np.flatnonzero(err >= self.pool_thresh)
-            self.pool_err = err
-        else:
-            self.pool_err = None
+            if 8 * self.pool.size <= err.size:  # else the scan is as cheap
+                self.pool_err = err
         return f, obs
 
     def max_error(self, err):

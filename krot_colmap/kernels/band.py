@@ -71,16 +71,34 @@ def pool_update(pool, moved, err, thresh, mark, tag):
     (m',) int64 sorted: the unmoved pool entries and the moved observations at
     or above ``thresh``.
     """
+    n_in = 0
     for r in range(moved.shape[0]):
         mark[moved[r]] = tag
-    out = np.empty(pool.shape[0] + moved.shape[0], dtype=np.int64)
+        if err[moved[r]] >= thresh:
+            n_in += 1
+    back = np.empty(n_in, dtype=np.int64)  # the moved ones that stay or join
     k = 0
-    for r in range(pool.shape[0]):
-        if mark[pool[r]] != tag:  # unchanged, so still at or above thresh
-            out[k] = pool[r]
-            k += 1
     for r in range(moved.shape[0]):
         if err[moved[r]] >= thresh:
-            out[k] = moved[r]
+            back[k] = moved[r]
             k += 1
-    return np.sort(out[:k])
+    back.sort()
+    # merge with the unmoved entries (unchanged, so still at or above thresh; sorted)
+    out = np.empty(pool.shape[0] + n_in, dtype=np.int64)
+    k = 0
+    b = 0
+    for r in range(pool.shape[0]):
+        i = pool[r]
+        if mark[i] == tag:
+            continue
+        while b < n_in and back[b] < i:
+            out[k] = back[b]
+            k += 1
+            b += 1
+        out[k] = i
+        k += 1
+    while b < n_in:
+        out[k] = back[b]
+        k += 1
+        b += 1
+    return out[:k].copy()
