@@ -386,8 +386,8 @@ def test_fdm_first_direction_is_subproblem_gradient(norm, kind):
 
 
 def _check_meb(fun, G, k, atol=1e-9):
-    out = np.empty(3)
-    nrm = fun(G, k, out)
+    nrm, *centre = fun(G, k)
+    out = np.array(centre)
     ref = naive.meb_center_bruteforce(G[:k])
     assert np.linalg.norm(out - ref) < atol, (G[:k].tolist(), out, ref)
     assert nrm == pytest.approx(np.linalg.norm(out), abs=1e-12)

@@ -18,7 +18,7 @@ import numpy as np
 from ._jit import jit
 from .kkt import kkt_polish
 from .line_search import line_search
-from .meb import meb_center_xyz
+from .meb import meb_center
 from .residuals import norm_value, num_pieces, piece_signs
 
 FDM_EPS_START = 1e-2
@@ -168,7 +168,7 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
                 k += 1
         if k == 0:
             break
-        mn, m0, m1, m2 = meb_center_xyz(G, k)
+        mn, m0, m1, m2 = meb_center(G, k)
         if POLISH and (mn <= tol_center or steps == next_polish):
             # the band's pieces hold the origin in their hull, or a scheduled
             # try: solve the KKT system of the largest pieces

@@ -92,7 +92,7 @@ def _tetrahedron_holds_origin(G):
 
 
 @jit
-def meb_center_small_xyz(G, k):
+def meb_center_small(G, k):
     """Closed-form MEB centre of ``k <= 4`` unit vectors in 3-D, without allocating.
 
     Enumerates every non-empty subset (a face of the hull), takes the affine
@@ -141,16 +141,6 @@ def meb_center_small_xyz(G, k):
 
 
 @jit
-def meb_center_small(G, k, out):
-    """:func:`meb_center_small_xyz` writing the centre to ``out`` (3,); returns its norm."""
-    nrm, m0, m1, m2 = meb_center_small_xyz(G, k)
-    out[0] = m0
-    out[1] = m1
-    out[2] = m2
-    return nrm
-
-
-@jit
 def min_norm_point_gram(gram, k, weights, max_iter):
     """Wolfe's min-norm-point algorithm on the convex hull of ``k`` vectors.
 
@@ -172,7 +162,7 @@ def min_norm_point_gram(gram, k, weights, max_iter):
 
 
 @jit
-def meb_center_xyz(G, k):
+def meb_center(G, k):
     """MEB centre of ``k`` unit vectors in 3-D: closed form up to four, Wolfe above.
 
     Parameters
@@ -184,7 +174,7 @@ def meb_center_xyz(G, k):
     (norm, m0, m1, m2) : the centre's norm and coordinates.
     """
     if k <= 4:
-        return meb_center_small_xyz(G, k)
+        return meb_center_small(G, k)
     gram = np.empty((k, k))
     for a in range(k):
         for b in range(k):
@@ -199,13 +189,3 @@ def meb_center_xyz(G, k):
         m1 += w[a] * G[a, 1]
         m2 += w[a] * G[a, 2]
     return math.sqrt(m0 * m0 + m1 * m1 + m2 * m2), m0, m1, m2
-
-
-@jit
-def meb_center(G, k, out):
-    """:func:`meb_center_xyz` writing the centre to ``out`` (3,); returns its norm."""
-    nrm, m0, m1, m2 = meb_center_xyz(G, k)
-    out[0] = m0
-    out[1] = m1
-    out[2] = m2
-    return nrm
