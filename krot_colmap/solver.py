@@ -21,6 +21,7 @@ import numba
 import numpy as np
 
 from .global_step import lawson_steps
+from .kernels.band import pool_band, pool_update
 from .kernels.fdm import (
     FDM_EPS_MIN,
     FDM_EPS_START,
@@ -29,7 +30,6 @@ from .kernels.fdm import (
     LS_MAX_ITER,
     LS_REL_TOL,
 )
-from .kernels.band import pool_band, pool_update
 from .kernels.joint import (
     active_gradients,
     apply_step,
