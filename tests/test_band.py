@@ -58,3 +58,32 @@ def test_pool_band_on_ties_and_an_empty_pool():
     np.testing.assert_array_equal(band, [1, 3])
     f, band, ok = pool_band(np.empty(0, dtype=np.int64), err, 0.1, 2.0)
     assert not ok and band.size == 0
+
+
+def test_solve_with_the_pool_equals_solve_with_full_scans(monkeypatch):
+    """The solver's pool contract (only joint steps change ``err`` between its uses; a
+    sweep makes a new array) holds: the whole solve is the same bit for bit when every
+    band and max comes from a full scan instead."""
+    from conftest import SAMPLES
+
+    from krot_colmap import solver
+    from krot_colmap.colmap_io import extract, read_model
+    from krot_colmap.init import initial_solution
+    from krot_colmap.options import SolverOptions
+
+    p = extract(read_model(SAMPLES / "sacre-coeur")).problem
+    t0, X0 = initial_solution(p)
+    with_pool = solver.solve(p, t0, X0, SolverOptions())
+    assert with_pool.joint_steps > 50 and with_pool.certified
+
+    def full_band(self, err, eps):
+        f = float(err.max())
+        return f, np.flatnonzero(err >= f * (1.0 - eps))
+
+    monkeypatch.setattr(solver._Joint, "band", full_band)
+    monkeypatch.setattr(solver._Joint, "max_error", lambda self, err: float(err.max()))
+    scans = solver.solve(p, t0, X0, SolverOptions())
+    assert (scans.sweeps, scans.joint_steps) == (with_pool.sweeps, with_pool.joint_steps)
+    np.testing.assert_array_equal(scans.t, with_pool.t)
+    np.testing.assert_array_equal(scans.X, with_pool.X)
+    np.testing.assert_array_equal(scans.errors, with_pool.errors)
