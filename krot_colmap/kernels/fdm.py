@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from ._jit import jit
-from .kkt import kkt_polish
+from .kkt import kkt_polish, row_at
 from .line_search import line_search
 from .meb import meb_center
 from .residuals import norm_value, num_pieces, piece_signs
@@ -38,9 +38,7 @@ def _max_residual(A, b, c, d, n, x0, x1, x2, norm):
     """Max residual at ``(x0, x1, x2)`` (``inf`` if a depth is not positive)."""
     f = -np.inf
     for i in range(n):
-        u0 = A[i, 0, 0] * x0 + A[i, 0, 1] * x1 + A[i, 0, 2] * x2 + b[i, 0]
-        u1 = A[i, 1, 0] * x0 + A[i, 1, 1] * x1 + A[i, 1, 2] * x2 + b[i, 1]
-        z = c[i, 0] * x0 + c[i, 1] * x1 + c[i, 2] * x2 + d[i]
+        u0, u1, z = row_at(A, b, c, d, i, x0, x1, x2)
         if z <= 0.0:
             return np.inf
         f = max(f, norm_value(u0, u1, norm) / z)

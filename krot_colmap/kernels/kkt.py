@@ -40,11 +40,12 @@ ADD_BAND = 1e-4
 
 
 @jit
-def row_at(A, b, c, d, i, x):
-    """Numerator ``u = A_i x + b_i`` (two entries) and depth ``z = c_i . x + d_i`` of row ``i``."""
-    u0 = A[i, 0, 0] * x[0] + A[i, 0, 1] * x[1] + A[i, 0, 2] * x[2] + b[i, 0]
-    u1 = A[i, 1, 0] * x[0] + A[i, 1, 1] * x[1] + A[i, 1, 2] * x[2] + b[i, 1]
-    z = c[i, 0] * x[0] + c[i, 1] * x[1] + c[i, 2] * x[2] + d[i]
+def row_at(A, b, c, d, i, x0, x1, x2):
+    """Numerator ``u = A_i x + b_i`` (two entries) and depth ``z = c_i . x + d_i`` of row ``i``
+    at ``x = (x0, x1, x2)``."""
+    u0 = A[i, 0, 0] * x0 + A[i, 0, 1] * x1 + A[i, 0, 2] * x2 + b[i, 0]
+    u1 = A[i, 1, 0] * x0 + A[i, 1, 1] * x1 + A[i, 1, 2] * x2 + b[i, 1]
+    z = c[i, 0] * x0 + c[i, 1] * x1 + c[i, 2] * x2 + d[i]
     return u0, u1, z
 
 
@@ -53,7 +54,7 @@ def _piece_parts(A, b, c, d, x, norm, i, q):
     """Value ``r`` of piece ``(i, q)`` at ``x`` and what its derivatives need:
     ``(r, s1, s2, nu, z)`` with ``nu = s . u``.  ``r`` is ``inf`` behind the
     camera and ``-inf`` where the piece is not smooth (``u = 0``, 2-norm)."""
-    u0, u1, z = row_at(A, b, c, d, i, x)
+    u0, u1, z = row_at(A, b, c, d, i, x[0], x[1], x[2])
     if z <= 0.0:
         return np.inf, 0.0, 0.0, 0.0, z
     if norm == 2:
