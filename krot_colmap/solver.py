@@ -135,8 +135,8 @@ class _Joint:
         self.eps_floor = opts.cert_eps
         self.last_obs = np.empty(0, dtype=np.int64)
         self.last_weights = np.empty(0)
-        # scratch kept between steps: marks of moved_observations and joint_direction,
-        # and the direction, zero outside the last step's images and points
+        # scratch kept between steps: marks of moved_observations, pool_update and
+        # joint_direction, and the direction, zero outside the last step's images and points
         self.stamp = np.zeros(problem.n_obs, dtype=np.int64)
         self.img_mark = np.zeros(problem.n_images, dtype=np.int64)
         self.pt_mark = np.zeros(problem.n_points, dtype=np.int64)
@@ -148,8 +148,6 @@ class _Joint:
         self.pool = np.empty(0, dtype=np.int64)
         self.pool_thresh = np.inf
         self.pool_err = None
-        self.pool_mark = np.zeros(problem.n_obs, dtype=np.int64)
-        self.pool_tag = 0
 
     def band(self, err, eps):
         """``(f, obs)``: the max error and the sorted observations with ``err >= f (1 - eps)``,
@@ -160,14 +158,15 @@ class _Joint:
             if ok:
                 return f, obs
         f = float(err.max())
-        obs = np.flatnonzero(err >= f * (1.0 - eps))
         self.pool_err = None
-        if np.isfinite(f):
-            self.pool_thresh = f * (1.0 - 2.0 * eps)
-            self.pool = np.flatnonzero(err >= self.pool_thresh)
-            if 8 * self.pool.size <= err.size:  # else the scan is as cheap
-                self.pool_err = err
-        return f, obs
+        if not np.isfinite(f):
+            return f, np.flatnonzero(err >= f * (1.0 - eps))
+        self.pool_thresh = f * (1.0 - 2.0 * eps)
+        self.pool = np.flatnonzero(err >= self.pool_thresh)
+        if 8 * self.pool.size <= err.size:  # else the scan is as cheap
+            self.pool_err = err
+        # the band is the pool's top: the same sorted observations as a second scan
+        return f, self.pool[err[self.pool] >= f * (1.0 - eps)]
 
     def max_error(self, err):
         """``err.max()``, from the pool when it holds it."""
@@ -241,8 +240,9 @@ class _Joint:
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
         )  # fmt: skip
         if err is self.pool_err:
-            self.pool_tag += 1
-            self.pool = pool_update(self.pool, moved, err, self.pool_thresh, self.pool_mark, self.pool_tag)
+            # stamp holds this step's tag exactly at moved observations once the pool's
+            # update has marked them all (moved_observations marked those of the images)
+            self.pool = pool_update(self.pool, moved, err, self.pool_thresh, self.stamp, self.tag)
         return mnorm, f_new < f_old
 
 

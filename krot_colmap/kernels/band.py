@@ -63,8 +63,10 @@ def pool_update(pool, moved, err, thresh, mark, tag):
     pool : (m,) int64 sorted.  moved : (q,) int64 distinct observations whose
         errors changed.  err : (n_obs,) float64, the new errors.
     thresh : float, the pool's threshold.
-    mark : (n_obs,) int64 scratch kept between calls, entries < ``tag``.
-    tag : int, a value not yet in ``mark``.
+    mark : (n_obs,) int64 scratch; equal to ``tag`` at no observation outside
+        ``moved`` (the marks :func:`joint.moved_observations` leaves with the same
+        tag qualify: it marks some of ``moved``).
+    tag : int.
 
     Returns
     -------
