@@ -184,3 +184,63 @@ def test_a_lapack_factor_of_the_warm_corral_gives_the_same_point():
     assert sq_b == pytest.approx(sq_a, rel=1e-8, abs=1e-13)
     np.testing.assert_allclose(V.T @ w_b, V.T @ w_a, atol=1e-7)
     assert sq_cold > 0.0 and np.all(w_b >= 0.0) and abs(w_b.sum() - 1.0) < 1e-12
+
+
+def test_joint_gram_by_groups_equals_the_gram_column_by_column():
+    """The image and point groups' products give the matrix of one column scan each,
+    bit for bit (shared images, shared points, and both)."""
+    rng = np.random.default_rng(12)
+    k = 300
+    img = rng.integers(0, 25, k)
+    pt = rng.integers(0, 120, k)
+    grad = rng.standard_normal((k, 6))
+    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+    corral = np.sort(rng.choice(k, 220, replace=False)).astype(np.int64)
+    corral = np.concatenate([corral[::2], corral[1::2]])  # not in index order
+    M = wolfe.joint_gram(grad, img, pt, corral)
+    col = np.empty(corral.size)
+    ref = np.empty_like(M)
+    for b in range(corral.size):
+        wolfe._joint_col(grad, img, pt, corral, corral.size, corral[b], col)
+        ref[:, b] = 1.0 + col
+    assert np.array_equal(M, ref)
+
+
+def _joint_case(rng, k, n_images, n_points, drift):
+    obs_image = rng.integers(0, n_images, k).astype(np.int64)
+    obs_point = rng.integers(0, n_points, k).astype(np.int64)
+    grad = rng.standard_normal((k, 6))
+    grad[:, 0] += drift
+    grad /= np.linalg.norm(grad, axis=1, keepdims=True)
+    V = np.zeros((k, 3 * (n_images + n_points)))
+    for a in range(k):
+        V[a, 3 * obs_image[a] : 3 * obs_image[a] + 3] = grad[a, :3]
+        V[a, 3 * (n_images + obs_point[a]) : 3 * (n_images + obs_point[a]) + 3] = grad[a, 3:]
+    return np.arange(k, dtype=np.int64), grad, obs_image, obs_point, V
+
+
+@pytest.mark.parametrize("duplicates", [False, True])
+def test_a_warm_start_with_new_pieces_finds_the_cold_point(duplicates):
+    """New pieces join the warm corral inside its one factor (or, where that factor
+    fails on dependent vectors, one at a time): the same min-norm point as a cold start."""
+    from krot_colmap.kernels.joint import FACTOR_MIN, joint_min_norm
+
+    rng = np.random.default_rng(13)
+    k = 360
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 30, 140, 0.6)
+    if duplicates:  # two copies of a piece: the batch factor is singular
+        obs_image[1], obs_point[1], grad[1] = obs_image[0], obs_point[0], grad[0]
+        V[1] = V[0]
+    w_cold, m_cold = joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
+    init = w_cold.copy()
+    new = rng.choice(np.flatnonzero(w_cold == 0.0), 40, replace=False)
+    init[w_cold > 0.0] *= rng.uniform(0.5, 1.5, int((w_cold > 0.0).sum()))
+    init[new] = 0.0
+    init[: k // 4] = 0.0  # a quarter of the pieces are new to this step
+    assert (init > 0.0).sum() >= FACTOR_MIN
+    w, m = joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, init)
+    assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+    assert m == pytest.approx(float(np.linalg.norm(V.T @ w)), rel=1e-9, abs=1e-13)
+    assert m == pytest.approx(m_cold, rel=1e-8, abs=1e-12)
+    _, sq_ref = _qp_min_norm(np.ascontiguousarray(V @ V.T))
+    assert m**2 <= sq_ref + 1e-8 * max(sq_ref, 1e-6) + 1e-10

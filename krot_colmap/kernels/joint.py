@@ -106,7 +106,25 @@ def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thres
 # instead of one triangular solve per vector (500k synthetic, development runs:
 # a warm call took 491 ms at 1,678 vectors before, 62-91 ms at 1,429-1,503 after)
 FACTOR_MIN = 64
+# pieces new to a warm start join its first corral at this fraction of the mean
+# warm weight, inside the one LAPACK factor, instead of one O(s^2) update each as
+# Wolfe's scan finds them (Lund (L)-shaped, six calls of 1,202-1,243 pieces:
+# 46-66 ms against 78-131 ms; those that do not belong leave in the first minor cycle)
+NEW_WEIGHT = 1e-3
 _NO_FACTOR = np.empty((0, 0))
+
+
+def _corral_factor(grad, img, pt, corral):
+    """Lower Cholesky factor of ``1 + Gram`` of ``corral``, or None where Wolfe's own
+    pivot test would call one of its vectors dependent."""
+    M = joint_gram(grad, img, pt, corral)
+    try:
+        low = np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.diag(low) ** 2 > DEPENDENT * np.diag(M)):
+        return None
+    return low
 
 
 def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
@@ -126,13 +144,17 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     factor = _NO_FACTOR
     warm = np.flatnonzero(init > 0.0)
     if warm.size >= FACTOR_MIN:
-        M = joint_gram(grad, obs_image[obs], obs_point[obs], warm)
-        try:
-            low = np.linalg.cholesky(M)
-        except np.linalg.LinAlgError:
-            low = None
-        # the pivot test of Wolfe's own update: a dependent vector is left out there
-        if low is not None and np.all(np.diag(low) ** 2 > DEPENDENT * np.diag(M)):
+        img = obs_image[obs]
+        pt = obs_point[obs]
+        low = None
+        if warm.size < init.size:
+            batch = np.where(init > 0.0, init, NEW_WEIGHT * init[warm].mean())
+            low = _corral_factor(grad, img, pt, np.arange(init.size))
+            if low is not None:
+                init = batch
+        if low is None:
+            low = _corral_factor(grad, img, pt, warm)
+        if low is not None:
             factor = low
     weights, sq = _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor)
     return weights, math.sqrt(max(sq, 0.0))

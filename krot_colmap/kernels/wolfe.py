@@ -23,13 +23,13 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, jit_reassoc
 
 DEPENDENT = 1e-12  # relative pivot below which a new vector is affinely dependent
 _ZERO = 1e-15  # weights at or below this leave the corral
 
 
-@jit
+@jit_reassoc
 def _chol_add(L, s, col, diag):
     """Append row ``s`` of ``L`` for a vector with Gram entries ``col[:s]`` against
     the corral and ``diag`` with itself; False if affinely dependent."""
@@ -49,7 +49,7 @@ def _chol_add(L, s, col, diag):
     return True
 
 
-@jit
+@jit_reassoc
 def _chol_delete(L, s, pos):
     """Remove row and column ``pos`` of the ``s x s`` factor; ``L[:s-1, :s-1]`` is the new one."""
     for r in range(pos, s - 1):
@@ -72,7 +72,7 @@ def _chol_delete(L, s, pos):
         L[c, c + 1] = 0.0
 
 
-@jit
+@jit_reassoc
 def _affine(L, s, mu, tmp):
     """Affine min-norm weights of the corral into ``mu[:s]`` (``L L^T y = e``)."""
     for a in range(s):
@@ -366,6 +366,10 @@ def min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, i
 def joint_gram(grad, img, pt, corral):
     """``1 + Gram`` of the joint gradients ``corral`` (the matrix Wolfe factors).
 
+    Two vectors' product is not zero only where they share an image or a point, so
+    the products are summed over each image's and each point's vectors (the same
+    sums, bit for bit, as :func:`_joint_col` column by column).
+
     Parameters
     ----------
     grad : (k, 6).  img, pt : (k,) int64.  corral : (s,) int64 indices into them.
@@ -375,10 +379,37 @@ def joint_gram(grad, img, pt, corral):
     (s, s) float64.
     """
     s = corral.shape[0]
-    col = np.empty(s)
-    M = np.empty((s, s))
-    for b in range(s):
-        _joint_col(grad, img, pt, corral, s, corral[b], col)
-        for a in range(s):
-            M[a, b] = 1.0 + col[a]
+    M = np.zeros((s, s))
+    _add_group_products(grad, img, corral, 0, M)
+    _add_group_products(grad, pt, corral, 3, M)
+    for a in range(s):
+        for b in range(s):
+            M[a, b] = 1.0 + M[a, b]
     return M
+
+
+@jit
+def _add_group_products(grad, key, corral, off, M):
+    """``M[a, b] += <grad[c_a, off:off+3], grad[c_b, off:off+3]>`` for every pair of
+    corral members ``c_a, c_b`` with the same ``key``."""
+    s = corral.shape[0]
+    keys = np.empty(s, dtype=np.int64)
+    for a in range(s):
+        keys[a] = key[corral[a]]
+    order = np.argsort(keys, kind="mergesort")
+    lo = 0
+    while lo < s:
+        hi = lo + 1
+        while hi < s and keys[order[hi]] == keys[order[lo]]:
+            hi += 1
+        for x in range(lo, hi):
+            a = order[x]
+            c = corral[a]
+            for y in range(x, hi):
+                b = order[y]
+                j = corral[b]
+                v = grad[c, off] * grad[j, off] + grad[c, off + 1] * grad[j, off + 1] + grad[c, off + 2] * grad[j, off + 2]
+                M[a, b] += v
+                if b != a:
+                    M[b, a] += v
+        lo = hi
