@@ -726,13 +726,21 @@ def bench_compile(args, notes):
     tmp = Path(tempfile.mkdtemp(prefix="krot_bench_"))
     cache = tmp / "numba_cache"
     cache.mkdir()
-    out = {"model": _rel(model), "command": "python -m krot_colmap solve MODEL OUT -q"}
+    out = {
+        "model": _rel(model),
+        "command": "python -m krot_colmap solve MODEL OUT -q",
+        "bytecode": "Python bytecode cache on (PYTHONDONTWRITEBYTECODE unset for these runs)",
+    }
 
     def run(tag, env_cache, extra=()):
         dest = tmp / f"out_{tag}"
         env = dict(os.environ)
         if env_cache is not None:
             env["NUMBA_CACHE_DIR"] = str(env_cache)
+        # a warm run has Python's bytecode cache too, as after any first run of an
+        # installed tool (where PYTHONDONTWRITEBYTECODE is set, every run compiles
+        # the package's sources again: some 50 ms)
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
         tic = time.perf_counter()
         proc = subprocess.run(
             [sys.executable, "-m", "krot_colmap", "solve", str(model), str(dest), "-q", *extra],
@@ -1139,7 +1147,8 @@ def to_markdown(res, rows):
                      f"outside the solver {_fmt(cp['warm_outside_solver_s'], 's')} (read + extract "
                      f"{_fmt(_median([w.get('read_s') for w in cp['warm_runs']]), 's')}, linear init "
                      f"{_fmt(_median([w.get('init_s') for w in cp['warm_runs']]), 's')}, the rest: interpreter, imports, "
-                     f"cache load, alignment, writing the model and report). {cp.get('note', '')}")  # fmt: skip
+                     f"cache load, alignment, writing the model and report). {cp.get('bytecode', '')}. "
+                     f"{cp.get('note', '')}")  # fmt: skip
     else:
         lines.append(f"not run: {cp.get('error') if cp else 'skipped'}")
     lines += ["", "## Notes", ""]
