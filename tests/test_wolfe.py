@@ -244,3 +244,26 @@ def test_a_warm_start_with_new_pieces_finds_the_cold_point(duplicates):
     assert m == pytest.approx(m_cold, rel=1e-8, abs=1e-12)
     _, sq_ref = _qp_min_norm(np.ascontiguousarray(V @ V.T))
     assert m**2 <= sq_ref + 1e-8 * max(sq_ref, 1e-6) + 1e-10
+
+
+def test_a_first_corral_with_many_leaving_vectors_is_pruned_to_the_same_point():
+    """All pieces in the warm start, most not in the support: they leave in one step
+    (one new factor), and Wolfe still ends at the cold start's point."""
+    from krot_colmap.kernels import joint
+
+    rng = np.random.default_rng(14)
+    k = 300
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 25, 120, 1.2)
+    w_cold, m_cold = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
+    assert (w_cold == 0.0).sum() > 2 * joint.PRUNE_MIN
+    init = rng.uniform(0.5, 1.5, k)
+    corral = np.arange(k)
+    low = joint._corral_factor(grad, obs_image[obs], obs_point[obs], corral)
+    kept, low_kept = joint._prune(grad, obs_image[obs], obs_point[obs], corral, low)
+    assert kept.size < k - joint.PRUNE_MIN
+    M = wolfe.joint_gram(grad, obs_image[obs], obs_point[obs], kept)
+    np.testing.assert_allclose(low_kept @ low_kept.T, M, atol=1e-10)
+    w, m = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, init)
+    assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+    assert m == pytest.approx(float(np.linalg.norm(V.T @ w)), rel=1e-9, abs=1e-13)
+    assert m == pytest.approx(m_cold, rel=1e-8, abs=1e-12)

@@ -23,7 +23,7 @@ from numba import prange
 from ._jit import jit, pjit
 from .residuals import num_pieces, piece_signs, project_numerator
 from .wide_line_search import line_search_wide
-from .wolfe import DEPENDENT, joint_gram, min_norm_point_sparse
+from .wolfe import DEPENDENT, affine_weights, joint_gram, min_norm_point_sparse
 
 
 @jit
@@ -127,6 +127,28 @@ def _corral_factor(grad, img, pt, corral):
     return low
 
 
+# a first corral from which more than this many vectors would leave (a negative
+# affine weight) loses them all at once, with one new LAPACK factor, instead of one
+# minor cycle and one O(s^2) deletion each (Lund (L)-shaped call of 1,208 pieces,
+# 116 leaving: 135 ms against 207 ms; below some 40 the deletions are cheaper)
+PRUNE_MIN = 48
+
+
+def _prune(grad, img, pt, corral, low):
+    """Drop the vectors of ``corral`` whose affine min-norm weight is not positive, while
+    more than :data:`PRUNE_MIN` of them are; returns the corral and its factor."""
+    for _ in range(2):
+        out = affine_weights(low, corral.size) <= 0.0
+        if out.sum() <= PRUNE_MIN:
+            break
+        kept = corral[~out]
+        low_kept = _corral_factor(grad, img, pt, kept)
+        if low_kept is None:
+            break
+        corral, low = kept, low_kept
+    return corral, low
+
+
 def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     """Min-norm point of the hull of sparse joint gradients (no Gram matrix is formed).
 
@@ -148,14 +170,19 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
         pt = obs_point[obs]
         low = None
         if warm.size < init.size:
-            batch = np.where(init > 0.0, init, NEW_WEIGHT * init[warm].mean())
-            low = _corral_factor(grad, img, pt, np.arange(init.size))
+            corral = np.arange(init.size)
+            low = _corral_factor(grad, img, pt, corral)
             if low is not None:
-                init = batch
+                init = np.where(init > 0.0, init, NEW_WEIGHT * init[warm].mean())
         if low is None:
-            low = _corral_factor(grad, img, pt, warm)
+            corral = warm
+            low = _corral_factor(grad, img, pt, corral)
         if low is not None:
-            factor = low
+            kept, factor = _prune(grad, img, pt, corral, low)
+            if kept.size < corral.size:
+                first = np.zeros(init.size, dtype=np.bool_)
+                first[kept] = True
+                init = np.where(first, init, 0.0)
     weights, sq = _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor)
     return weights, math.sqrt(max(sq, 0.0))
 

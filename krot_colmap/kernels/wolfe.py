@@ -92,6 +92,16 @@ def _affine(L, s, mu, tmp):
 
 
 @jit
+def affine_weights(L, s):
+    """``(s,)`` affine min-norm weights of a corral from its factor ``L`` (lower, ``L L^T =
+    1 + Gram``, e.g. from LAPACK): where one is not positive, Wolfe's first minor cycle
+    drops that vector."""
+    mu = np.empty(s)
+    _affine(L, s, mu, np.empty(s))
+    return mu
+
+
+@jit
 def _drop(L, corral, lam, s, pos):
     """Remove corral entry ``pos`` (factor, indices and weights); returns the new size."""
     _chol_delete(L, s, pos)
