@@ -8,10 +8,10 @@ One command, one process tree, on this machine:
 Sections: (1) the triangulation kernel on Tower with its published poses against a
 per-point Clarabel bisection; (2) the known-rotation solve on Tower from the seed
 paper's start (``paper_init``) and from the default initialisation, 1 thread and all
-threads (each after one untimed warm-up solve), timed to within 0.1 % of the certified
-optimum, with the peers (the convex bisection of ``tests/reference.py``, GLOMAP's global
-positioning and pycolmap bundle adjustment with rotations held constant) in the same run;
-a per-sweep profile;
+threads (each after one untimed warm-up solve; the timed runs alternate between the
+two), timed to within 0.1 % of the certified optimum, with the peers (the convex
+bisection of ``tests/reference.py``, GLOMAP's global positioning and pycolmap bundle
+adjustment with rotations held constant) in the same run; a per-sweep profile;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
 model, each in its own child process (peak RSS per size); (4) numba compilation, cold
 and warm CLI runs.  Every comparison is a ratio measured in this run.  Results go to
@@ -522,21 +522,30 @@ def bench_tower(init_path: Path, model_path: Path, args, out_dir: Path, notes: l
     n_all = _threads_all()
     cap = args.time_cap
     out["paper_init"] = {}
-    for threads in sorted({n_all, 1}, reverse=True):
-        # one untimed run first at each thread count: the first solve of a process
-        # loads the joint and global kernels from numba's cache and touches its
-        # memory for the first time (Tower, 2 threads: 1.13 s against 0.86-0.91 s after)
-        warmup = timed_solve(p, t0, X0, threads, cap, args.max_sweeps, target)
-        runs = _repeat(lambda th=threads: timed_solve(p, t0, X0, th, cap, args.max_sweeps, target), args.runs, args.cheap_s)
+    counts = sorted({n_all, 1}, reverse=True)
+    # one untimed run first at each thread count: the first solve of a process
+    # loads the joint and global kernels from numba's cache and touches its
+    # memory for the first time (Tower, 2 threads: 1.13 s against 0.86-0.91 s after)
+    warmups = {th: timed_solve(p, t0, X0, th, cap, args.max_sweeps, target) for th in counts}
+    # the timed runs alternate between the thread counts, so that a slow spell of a
+    # shared machine falls on both sides of their ratio
+    runs = {th: [] for th in counts}
+    for _ in range(args.runs):
+        for th in counts:
+            runs[th].append(timed_solve(p, t0, X0, th, cap, args.max_sweeps, target))
+        if max(r[-1]["time_s"] for r in runs.values()) > args.cheap_s:
+            break
+    for threads in counts:
+        done = runs[threads]
         out["paper_init"][str(threads)] = {
-            "warmup_time_to_target_s": warmup.get("time_to_target_s"),
+            "warmup_time_to_target_s": warmups[threads].get("time_to_target_s"),
             "pure_sweep_s": pure_sweep_s(p, t0, X0, threads),
-            "runs": len(runs),
-            "time_to_target_s": _median([r.get("time_to_target_s") for r in runs]),
-            "reached": all(r.get("reached") for r in runs),
-            "time_s": _median([r["time_s"] for r in runs]),
-            "time_per_sweep_s": _median([r["time_per_sweep_s"] for r in runs]),
-            "detail": runs,
+            "runs": len(done),
+            "time_to_target_s": _median([r.get("time_to_target_s") for r in done]),
+            "reached": all(r.get("reached") for r in done),
+            "time_s": _median([r["time_s"] for r in done]),
+            "time_per_sweep_s": _median([r["time_per_sweep_s"] for r in done]),
+            "detail": done,
         }
     # the same start without the global steps: resection-intersection sweeps alone
     r = timed_solve(p, t0, X0, n_all, cap, args.max_sweeps, target, global_steps=0)
