@@ -44,6 +44,15 @@ def pjit(func):
     return numba.njit(parallel=True, **_FLAGS)(func)
 
 
+@jit
+def point_blocks(n_points, n_threads):
+    """``(n_blocks, n_chunks)`` of the interleaved scheme of ``POINT_BLOCK``: block ``b``
+    holds points ``b * POINT_BLOCK`` to ``(b + 1) * POINT_BLOCK`` (the last one fewer),
+    and chunk ``ch`` of a ``prange`` takes blocks ``ch, ch + n_chunks, ...``."""
+    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
+    return n_blocks, max(1, min(n_threads, n_blocks))
+
+
 # only reassociation and fused multiply-add: NaN and inf keep their meaning
 _REASSOC = dict(_FLAGS, fastmath={"reassoc", "contract"})
 

@@ -130,7 +130,7 @@ def _corral_factor(grad, img, pt, corral):
 # a first corral from which more than this many vectors would leave (a negative
 # affine weight) loses them all at once, with one new LAPACK factor, instead of one
 # minor cycle and one O(s^2) deletion each (Lund (L)-shaped call of 1,208 pieces,
-# 116 leaving: 135 ms against 207 ms; below some 40 the deletions are cheaper)
+# 116 leaving: 110-114 ms against 144-148 ms; below some 40 the deletions are cheaper)
 PRUNE_MIN = 48
 
 
@@ -180,9 +180,9 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
         if low is not None:
             kept, factor = _prune(grad, img, pt, corral, low)
             if kept.size < corral.size:
-                first = np.zeros(init.size, dtype=np.bool_)
-                first[kept] = True
-                init = np.where(first, init, 0.0)
+                pruned = np.zeros(init.size)
+                pruned[kept] = init[kept]
+                init = pruned
     weights, sq = _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor)
     return weights, math.sqrt(max(sq, 0.0))
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ._jit import POINT_BLOCK, jit, pjit
+from ._jit import POINT_BLOCK, jit, pjit, point_blocks
 
 
 @jit
@@ -76,8 +76,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     hs_all = np.empty((n_points, 3))
     # per observation, in pt_obs order: diag(a_x, a_y) J (6 entries) and (x, y)
     rows = np.empty((pt_obs.shape[0], 8))
-    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
-    n_chunks = max(1, min(n_slots, n_blocks))
+    n_blocks, n_chunks = point_blocks(n_points, n_slots)
     for ch in prange(n_chunks):
         for blk in range(ch, n_blocks, n_chunks):
             for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
@@ -241,8 +240,7 @@ def back_substitute(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, Hkk_inv,
     n_threads : int, the threads to share the points (see ``POINT_BLOCK``).
     """
     n_points = pt_ptr.shape[0] - 1
-    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
-    n_chunks = max(1, min(n_threads, n_blocks))
+    n_blocks, n_chunks = point_blocks(n_points, n_threads)
     for ch in prange(n_chunks):
         for blk in range(ch, n_blocks, n_chunks):
             for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):

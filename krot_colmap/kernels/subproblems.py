@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from ._jit import POINT_BLOCK, jit, pjit
+from ._jit import POINT_BLOCK, jit, pjit, point_blocks
 from .fdm import fdm_solve, linear_start
 
 
@@ -105,8 +105,7 @@ def intersect_points(
         asking for it inside a kernel would keep numba from caching the kernel).
     """
     n_points = pt_ptr.shape[0] - 1
-    n_blocks = (n_points + POINT_BLOCK - 1) // POINT_BLOCK
-    n_chunks = max(1, min(n_threads, n_blocks))
+    n_blocks, n_chunks = point_blocks(n_points, n_threads)
     for ch in prange(n_chunks):
         for blk in range(ch, n_blocks, n_chunks):
             for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):

@@ -418,7 +418,8 @@ def _add_group_products(grad, key, corral, off, M):
             for y in range(x, hi):
                 b = order[y]
                 j = corral[b]
-                v = grad[c, off] * grad[j, off] + grad[c, off + 1] * grad[j, off + 1] + grad[c, off + 2] * grad[j, off + 2]
+                v = (grad[c, off] * grad[j, off] + grad[c, off + 1] * grad[j, off + 1]
+                     + grad[c, off + 2] * grad[j, off + 2])
                 M[a, b] += v
                 if b != a:
                     M[b, a] += v
