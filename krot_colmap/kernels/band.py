@@ -2,7 +2,8 @@
 
 Every joint step needs the maximum error and the observations within a band of
 it; a scan of all the errors is serial numpy work (Tower's 170 k errors: about
-90 us a step for two maxima and the band, a seventh of a joint step at 2 threads).  A step changes only the errors of the
+90 us a step for two maxima and the band, a seventh of a joint step at 2
+threads).  A step changes only the errors of the
 observations it moves, so a *pool* of the observations at or above a threshold
 below the band is kept instead: after a step the moved ones leave it and those
 of them still at or above the threshold come back.  Every error outside the pool
