@@ -38,13 +38,32 @@ from .kernels.joint import (
     joint_line_search,
     joint_min_norm,
     moved_observations,
+    moved_observations_scan,
+    screen_positions,
 )
-from .kernels.residuals import NORM_CODES, depths, reprojection_errors, reprojection_errors_at
+from .kernels.residuals import (
+    NORM_CODES,
+    depths,
+    reprojection_errors,
+    reprojection_errors_at,
+    reprojection_errors_of,
+    scatter_values,
+)
 from .kernels.subproblems import intersect_points, resect_translations
 from .options import SolverOptions
 from .problem import Problem
 
 logger = logging.getLogger(__name__)
+
+# A joint step moves every observation of the images and points it moves: on
+# large scenes nearly all of them.  Its line search runs over those within SCREEN
+# of the max only and is checked at its result over all (see _Joint._screened_step),
+# where this many or more are moved.
+SCREEN = 0.05
+SCREEN_MIN = 20_000
+# the moved observations come from one scan of all (in memory order) where the
+# moved images' and points' lists hold at least 1 / SCAN_SHARE of the observations
+SCAN_SHARE = 8
 
 
 @dataclass
@@ -148,6 +167,9 @@ class _Joint:
         self.pool = np.empty(0, dtype=np.int64)
         self.pool_thresh = np.inf
         self.pool_err = None
+        self.err_try = np.empty(0)  # scratch of the screened line search
+        self.screened = 0
+        self.screen_misses = 0
 
     def band(self, err, eps):
         """``(f, obs)``: the max error and the sorted observations with ``err >= f (1 - eps)``,
@@ -209,6 +231,60 @@ class _Joint:
         self.last_weights = weights[order]
         return obs, grad, weights, mnorm, f
 
+    def _moved(self, images, points):
+        """The observations of the moved images and points (sorted where many)."""
+        p = self.p
+        bound = int((p.cam_ptr[images + 1] - p.cam_ptr[images]).sum()) + int(
+            (p.pt_ptr[points + 1] - p.pt_ptr[points]).sum()
+        )
+        if bound * SCAN_SHARE >= p.n_obs:
+            n_chunks = 4 * numba.get_num_threads()
+            return moved_observations_scan(
+                p.obs_image, p.obs_point, self.img_mark, self.pt_mark, self.tag, self.fixed, n_chunks
+            )  # fmt: skip
+        return moved_observations(
+            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, points, self.stamp, self.tag
+        )  # fmt: skip
+
+    def _screened_step(self, t, X, err, f_old, images, points, moved):
+        """The step's line search over the moved observations within ``SCREEN`` of the
+        max only, checked at its result against all of them.
+
+        Where no other moved observation ends above the screened ones' max, the
+        step is the exact line search's over all of them (the max over every
+        observation is at least the screened max at every step length, and equals
+        it here).  Applies the step and updates ``err`` then; returns the new max
+        over the moved observations, or None (nothing changed) where the check
+        fails or the moved set is too small to be worth screening.
+        """
+        if moved.size < SCREEN_MIN or not np.isfinite(f_old):
+            return None
+        p = self.p
+        pos = screen_positions(err, moved, f_old * (1.0 - SCREEN))
+        if pos.size == 0 or 2 * pos.size > moved.size:
+            return None
+        alpha, f_screen = joint_line_search(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.dt, self.dX, moved[pos],
+            self.norm, LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
+        )  # fmt: skip
+        if not alpha > 0.0 or not np.isfinite(f_screen):
+            return None
+        t_old, X_old = t[images], X[points]
+        apply_step(t, X, self.dt, self.dX, alpha, images, points)
+        if self.err_try.size < moved.size:
+            self.err_try = np.empty(moved.size)
+        new = self.err_try[: moved.size]
+        reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, new)
+        f_new = float(new.max())
+        if not (np.isfinite(f_new) and f_new <= float(new[pos].max())):
+            t[images] = t_old  # another observation set the max: not the exact step
+            X[points] = X_old
+            self.screen_misses += 1
+            return None
+        scatter_values(err, moved, new)
+        self.screened += 1
+        return f_new
+
     def step(self, t, X, err, eps, tol):
         """One joint step in place unless certified; returns (min-norm residual, moved?).
 
@@ -225,20 +301,20 @@ class _Joint:
             obs, grad, weights / mnorm, p.obs_image, p.obs_point, self.fixed, dt, dX,
             self.img_mark, self.pt_mark, self.tag,
         )  # fmt: skip
-        moved = moved_observations(
-            p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, points, self.stamp, self.tag
-        )  # fmt: skip
-        alpha, f_new = joint_line_search(
-            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
-            LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
-        )  # fmt: skip
-        if not alpha > 0.0 or not np.isfinite(f_new):
-            clear_direction(dt, dX, images, points)
-            return mnorm, False
-        apply_step(t, X, dt, dX, alpha, images, points)
-        reprojection_errors_at(
-            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
-        )  # fmt: skip
+        moved = self._moved(images, points)
+        f_new = self._screened_step(t, X, err, f_old, images, points, moved)
+        if f_new is None:  # the line search over every moved observation
+            alpha, f_new = joint_line_search(
+                p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
+                LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
+            )  # fmt: skip
+            if not alpha > 0.0 or not np.isfinite(f_new):
+                clear_direction(dt, dX, images, points)
+                return mnorm, False
+            apply_step(t, X, dt, dX, alpha, images, points)
+            reprojection_errors_at(
+                p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
+            )  # fmt: skip
         if err is self.pool_err:
             # stamp holds this step's tag exactly at moved observations once the pool's
             # update has marked them all (moved_observations marked those of the images)

@@ -116,3 +116,25 @@ def test_a_small_band_cap_narrows_the_band_and_still_certifies():
     obs = _Joint(p, 2, 0, opts).min_norm(narrow.t, narrow.X, err, 8e-3)[0]
     assert wide > 3  # the test means something: the wide band holds more than the cap
     assert obs.size <= max(3, floor) and obs.size < wide
+
+
+@pytest.mark.parametrize("model", ["sacre-coeur", "lund-street"])
+def test_the_nnls_min_norm_path_on_every_band_reaches_the_optimum(model, monkeypatch):
+    """Every joint step's min-norm point by block principal pivoting (not only the
+    large bands'): the solve still certifies within 0.1 % of the optimum."""
+    from krot_colmap.kernels import joint
+
+    used = []
+    nnls = joint._joint_nnls
+
+    def counted(*args):
+        out = nnls(*args)
+        used.append(bool(out[2]))
+        return out
+
+    monkeypatch.setattr(joint, "NNLS_MIN", 1)
+    monkeypatch.setattr(joint, "_joint_nnls", counted)
+    path = SAMPLES / model if model == "sacre-coeur" else shared_model("lund-street/model")
+    p, result = _solve(path, "2")
+    _assert_within_0p1_percent(p, result, "2")
+    assert len(used) > 10 and sum(used) > 0.9 * len(used)  # the path was taken

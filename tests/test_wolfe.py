@@ -220,10 +220,13 @@ def _joint_case(rng, k, n_images, n_points, drift):
 
 
 @pytest.mark.parametrize("duplicates", [False, True])
-def test_a_warm_start_with_new_pieces_finds_the_cold_point(duplicates):
+def test_a_warm_start_with_new_pieces_finds_the_cold_point(duplicates, monkeypatch):
     """New pieces join the warm corral inside its one factor (or, where that factor
     fails on dependent vectors, one at a time): the same min-norm point as a cold start."""
+    from krot_colmap.kernels import joint
     from krot_colmap.kernels.joint import FACTOR_MIN, joint_min_norm
+
+    monkeypatch.setattr(joint, "NNLS_MIN", 10**9)  # Wolfe's path (tests/test_nnls.py: the other)
 
     rng = np.random.default_rng(13)
     k = 360
@@ -246,10 +249,12 @@ def test_a_warm_start_with_new_pieces_finds_the_cold_point(duplicates):
     assert m**2 <= sq_ref + 1e-8 * max(sq_ref, 1e-6) + 1e-10
 
 
-def test_a_first_corral_with_many_leaving_vectors_is_pruned_to_the_same_point():
+def test_a_first_corral_with_many_leaving_vectors_is_pruned_to_the_same_point(monkeypatch):
     """All pieces in the warm start, most not in the support: they leave in one step
     (one new factor), and Wolfe still ends at the cold start's point."""
     from krot_colmap.kernels import joint
+
+    monkeypatch.setattr(joint, "NNLS_MIN", 10**9)  # Wolfe's path (tests/test_nnls.py: the other)
 
     rng = np.random.default_rng(14)
     k = 300

@@ -4,8 +4,10 @@ Block coordinate descent on a max function can stall where neither block alone
 can improve.  The joint step applies the same minimum-enclosing-ball idea to the
 whole problem: the epsilon-active pieces of the global maximum, their joint
 normalised negative gradients (each touches one image and one point, six
-entries), the min-norm point of their hull from Wolfe's algorithm on the sparse
-Gram matrix, and an exact line search over every observation the step moves.
+entries), the min-norm point of their hull (non-negative least squares by block
+principal pivoting on large bands, :mod:`.nnls`; Wolfe's algorithm on the sparse
+Gram matrix on small ones and where that fails), and an exact line search over
+every observation the step moves.
 
 The same min-norm point is the certificate: if zero lies in the hull of the
 normalised gradients of pieces that are all >= (1 - eps) * max, then for any
@@ -21,6 +23,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import jit, pjit
+from .nnls import min_norm_point_nnls
 from .residuals import num_pieces, piece_signs, project_numerator
 from .wide_line_search import line_search_wide
 from .wolfe import DEPENDENT, affine_weights, joint_gram, min_norm_point_sparse
@@ -102,6 +105,9 @@ def active_gradients(R, focal, uv, obs_image, obs_point, t, X, norm, cand, thres
     return obs[:K].copy(), grad[:K].copy(), value[:K].copy()
 
 
+# a band of at least this many pieces goes to the non-negative least-squares path
+# first (:mod:`.nnls`), Wolfe's corral only where that fails
+NNLS_MIN = 160
 # a warm corral at least this large is factored by LAPACK (one blocked Cholesky)
 # instead of one triangular solve per vector (500k synthetic, development runs:
 # a warm call took 491 ms at 1,678 vectors before, 62-91 ms at 1,429-1,503 after)
@@ -163,6 +169,10 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     weights : (K,) float64 convex weights.
     norm_m : float, the norm of the min-norm point (the certificate residual).
     """
+    if obs.size >= NNLS_MIN:
+        weights, sq, ok = _joint_nnls(obs, grad, obs_image, obs_point, init)
+        if ok:
+            return weights, math.sqrt(max(sq, 0.0))
     factor = _NO_FACTOR
     warm = np.flatnonzero(init > 0.0)
     if warm.size >= FACTOR_MIN:
@@ -188,8 +198,8 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
 
 
 @jit
-def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
-    """:func:`joint_min_norm` after the warm factor, in one compiled call."""
+def _compact_ids(obs, obs_image, obs_point):
+    """The images and points of ``obs`` renumbered from 0: ``(img, pt, n_img, n_pt)``."""
     K = obs.shape[0]
     img_g = np.empty(K, dtype=np.int64)
     pt_g = np.empty(K, dtype=np.int64)
@@ -200,10 +210,25 @@ def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
     points = np.unique(pt_g)
     img = np.searchsorted(images, img_g)
     pt = np.searchsorted(points, pt_g)
-    weights = np.empty(K)
-    sq = min_norm_point_sparse(grad, img, pt, images.shape[0], points.shape[0], weights,
-                               max_iter, init, factor)  # fmt: skip
+    return img, pt, images.shape[0], points.shape[0]
+
+
+@jit
+def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
+    """:func:`joint_min_norm` after the warm factor, in one compiled call."""
+    img, pt, n_img, n_pt = _compact_ids(obs, obs_image, obs_point)
+    weights = np.empty(obs.shape[0])
+    sq = min_norm_point_sparse(grad, img, pt, n_img, n_pt, weights, max_iter, init, factor)
     return weights, sq
+
+
+@jit
+def _joint_nnls(obs, grad, obs_image, obs_point, init):
+    """:func:`joint_min_norm`'s non-negative least-squares path: ``(weights, sq, ok)``."""
+    img, pt, n_img, n_pt = _compact_ids(obs, obs_image, obs_point)
+    weights = np.empty(obs.shape[0])
+    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights)
+    return weights, sq, ok
 
 
 @jit
@@ -324,6 +349,66 @@ def moved_observations(cam_ptr, cam_obs, pt_ptr, pt_obs, images, points, stamp, 
                 out[pos] = i
                 pos += 1
     return out[:pos].copy()
+
+
+@pjit
+def moved_observations_scan(obs_image, obs_point, img_mark, pt_mark, tag, fixed_image, n_chunks):
+    """:func:`moved_observations` by one scan of every observation, in index order.
+
+    Cheaper than walking the images' and points' lists once a step moves a large
+    share of the observations, and the list it gives is in memory order (the
+    line search and the error update then read the arrays in order: Lund
+    (L)-shaped, 1.7 M of 2.0 M observations, errors 8 ms against 44 ms).
+
+    Parameters
+    ----------
+    obs_image, obs_point : (n_obs,) int64.
+    img_mark : (n_images,) int64, pt_mark : (n_points,) int64: equal to ``tag``
+        at the images and points that move (:func:`joint_direction`'s marks).
+    tag : int.  fixed_image : int, the gauge image (its marks do not count).
+    n_chunks : int >= 1, parallel chunks.
+
+    Returns
+    -------
+    (m,) int64 sorted observation indices.
+    """
+    n = obs_image.shape[0]
+    size = (n + n_chunks - 1) // n_chunks
+    counts = np.zeros(n_chunks + 1, dtype=np.int64)
+    for ch in prange(n_chunks):
+        c = 0
+        for i in range(ch * size, min(n, (ch + 1) * size)):
+            j = obs_image[i]
+            if (img_mark[j] == tag and j != fixed_image) or pt_mark[obs_point[i]] == tag:
+                c += 1
+        counts[ch + 1] = c
+    for ch in range(n_chunks):
+        counts[ch + 1] += counts[ch]
+    out = np.empty(counts[n_chunks], dtype=np.int64)
+    for ch in prange(n_chunks):
+        pos = counts[ch]
+        for i in range(ch * size, min(n, (ch + 1) * size)):
+            j = obs_image[i]
+            if (img_mark[j] == tag and j != fixed_image) or pt_mark[obs_point[i]] == tag:
+                out[pos] = i
+                pos += 1
+    return out
+
+
+@jit
+def screen_positions(err, moved, thresh):
+    """Positions ``r`` (ascending) of the moved observations with ``err[moved[r]] >= thresh``."""
+    k = 0
+    for r in range(moved.shape[0]):
+        if err[moved[r]] >= thresh:
+            k += 1
+    out = np.empty(k, dtype=np.int64)
+    k = 0
+    for r in range(moved.shape[0]):
+        if err[moved[r]] >= thresh:
+            out[k] = r
+            k += 1
+    return out
 
 
 # below this many moved observations per thread a chunk is not worth a thread

@@ -105,6 +105,27 @@ def reprojection_errors_at(R, focal, uv, obs_image, obs_point, t, X, norm, idx, 
 
 
 @pjit
+def reprojection_errors_of(R, focal, uv, obs_image, obs_point, t, X, norm, idx, out):
+    """The errors of observations ``idx`` into ``out[:m]``, in ``idx``'s order.
+
+    Parameters
+    ----------
+    R, focal, uv, obs_image, obs_point, t, X, norm : as in :func:`reprojection_errors`.
+    idx : (m,) int64 observation indices.
+    out : (>= m,) float64, written at ``[:m]``.
+    """
+    for r in prange(idx.shape[0]):
+        out[r] = _error(R, focal, uv, obs_image, obs_point, t, X, norm, idx[r])
+
+
+@pjit
+def scatter_values(out, idx, values):
+    """``out[idx[r]] = values[r]`` for distinct ``idx``, on all threads."""
+    for r in prange(idx.shape[0]):
+        out[idx[r]] = values[r]
+
+
+@pjit
 def reprojection_errors(R, focal, uv, obs_image, obs_point, t, X, norm, out):
     """Per-observation error in pixels; ``inf`` where the depth is not positive.
 

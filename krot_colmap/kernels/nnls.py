@@ -1,0 +1,286 @@
+"""The joint min-norm point as non-negative least squares, by block principal pivoting.
+
+The min-norm point ``x = sum lam_a p_a`` of the hull of the vectors ``p_a``
+(``lam >= 0``, ``sum lam = 1``) is, with ``lam = y / sum(y)``, the solution of
+
+    min_{y >= 0} ||P y||^2 + (1 - sum y)^2 = ||A y - b||^2,
+    A = [P; 1 ... 1],  b = [0; ...; 0; 1]
+
+(Wolfe's matrix ``e e^T + P^T P`` is ``A^T A``).  Block principal pivoting (Kim and
+Park, 2011) guesses the free set ``F`` (``y_F > 0``, the others zero), solves the
+least-squares problem on ``F`` and exchanges at once every variable that breaks
+the optimality conditions (``y_F < 0``, or a negative dual ``g = A^T (A y - b)``
+outside ``F``), with a backup rule (one exchange at a time) against cycling.
+
+On joint gradients ``P`` is very sparse (each column has three entries on an
+image and three on a point), so each least-squares solve is conjugate gradients
+on the normal equations (CGLS), ``O(K)`` a product, where Wolfe's corral needs a
+dense factor (``O(K^2)`` memory, ``O(K^3)`` to build, ``O(K^2)`` per update).  The
+bands of large scenes hold 1,000-3,000 pieces nearly all in the support, where
+the two to six exchanges this takes cost a fraction of the dense factor.
+
+The result is checked, not trusted: the weights returned satisfy the
+optimality conditions with the residuals recomputed from them, or the call
+reports failure and the caller uses Wolfe's algorithm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import jit, jit_reassoc
+
+# a negative dual below this (Wolfe's test ``<x, p_j> >= ||x||^2 - 1e-12`` for unit
+# vectors, in NNLS terms) puts a fixed variable back among the free ones
+DUAL_TOL = 1e-12
+# CGLS stops when the normal-equation residual is this small per free variable:
+# CG_LOOSE while the free set is still changing (the signs it needs are seldom
+# that close to zero), CG_TOL for the solve whose optimality is checked at the end
+CG_TOL = 1e-13
+CG_LOOSE = 1e-8
+MAX_PIVOTS = 60  # exchanges of the free set before giving up (to Wolfe)
+BACKUP = 3  # full exchanges allowed without fewer violations before single ones
+
+
+@jit_reassoc
+def _product(grad, img, pt, idx, n, y, x_img, x_pt):
+    """``x = sum_r y[idx[r]] p_idx[r]`` into ``x_img, x_pt``; returns ``sum_r y[idx[r]]``."""
+    x_img[:] = 0.0
+    x_pt[:] = 0.0
+    total = 0.0
+    for r in range(n):
+        a = idx[r]
+        ya = y[a]
+        i = img[a]
+        k = pt[a]
+        x_img[i, 0] += ya * grad[a, 0]
+        x_img[i, 1] += ya * grad[a, 1]
+        x_img[i, 2] += ya * grad[a, 2]
+        x_pt[k, 0] += ya * grad[a, 3]
+        x_pt[k, 1] += ya * grad[a, 4]
+        x_pt[k, 2] += ya * grad[a, 5]
+        total += ya
+    return total
+
+
+@jit_reassoc
+def _dot(grad, img, pt, a, x_img, x_pt):
+    """``<p_a, x>``."""
+    i = img[a]
+    k = pt[a]
+    return (grad[a, 0] * x_img[i, 0] + grad[a, 1] * x_img[i, 1] + grad[a, 2] * x_img[i, 2]
+            + grad[a, 3] * x_pt[k, 0] + grad[a, 4] * x_pt[k, 1] + grad[a, 5] * x_pt[k, 2])
+
+
+@jit_reassoc
+def _sumsq(v_img, v_pt):
+    total = 0.0
+    for i in range(v_img.shape[0]):
+        total += v_img[i, 0] * v_img[i, 0] + v_img[i, 1] * v_img[i, 1] + v_img[i, 2] * v_img[i, 2]
+    for k in range(v_pt.shape[0]):
+        total += v_pt[k, 0] * v_pt[k, 0] + v_pt[k, 1] * v_pt[k, 1] + v_pt[k, 2] * v_pt[k, 2]
+    return total
+
+
+@jit_reassoc
+def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
+    """Least squares ``min ||A_F y_F - b||`` by CGLS from the ``y`` given (in place).
+
+    The free vectors are gathered into contiguous arrays first; ``x`` and ``q``
+    hold the image part (``3 n_img`` entries) and then the point part.
+
+    Parameters
+    ----------
+    grad : (K, 6).  img, pt : (K,) compact image and point ids.  n_img : int.
+    free : (K,) int64, its first ``n_free`` entries are the free set.
+    y : (K,) float64, read at the free entries as the start, written there.
+    x, q : (3 (n_img + n_pt),) float64 scratch; ``x`` ends as ``P_F y_F``.
+    tol : float, the stopping residual per free variable.  max_iter : int.
+
+    Returns
+    -------
+    bool : True if the normal-equation residual fell below ``tol`` per variable.
+    """
+    g = np.empty((n_free, 6))
+    oi = np.empty(n_free, dtype=np.int64)
+    op = np.empty(n_free, dtype=np.int64)
+    yf = np.empty(n_free)
+    sf = np.empty(n_free)
+    df = np.empty(n_free)
+    for r in range(n_free):
+        a = free[r]
+        for e in range(6):
+            g[r, e] = grad[a, e]
+        oi[r] = 3 * img[a]
+        op[r] = 3 * (n_img + pt[a])
+        yf[r] = y[a]
+    n = x.shape[0]
+    x[:] = 0.0
+    sigma = 0.0
+    for r in range(n_free):
+        v = yf[r]
+        i = oi[r]
+        k = op[r]
+        x[i] += v * g[r, 0]
+        x[i + 1] += v * g[r, 1]
+        x[i + 2] += v * g[r, 2]
+        x[k] += v * g[r, 3]
+        x[k + 1] += v * g[r, 4]
+        x[k + 2] += v * g[r, 5]
+        sigma += v
+    c = 1.0 - sigma  # the last residual entry; the others are -x
+    gamma = 0.0
+    for r in range(n_free):
+        i = oi[r]
+        k = op[r]
+        v = c - (g[r, 0] * x[i] + g[r, 1] * x[i + 1] + g[r, 2] * x[i + 2]
+                 + g[r, 3] * x[k] + g[r, 4] * x[k + 1] + g[r, 5] * x[k + 2])
+        sf[r] = v
+        df[r] = v
+        gamma += v * v
+    stop = (tol * tol) * n_free
+    done = gamma <= stop
+    for _ in range(max_iter):
+        if done:
+            break
+        q[:] = 0.0
+        qs = 0.0
+        for r in range(n_free):
+            v = df[r]
+            i = oi[r]
+            k = op[r]
+            q[i] += v * g[r, 0]
+            q[i + 1] += v * g[r, 1]
+            q[i + 2] += v * g[r, 2]
+            q[k] += v * g[r, 3]
+            q[k + 1] += v * g[r, 4]
+            q[k + 2] += v * g[r, 5]
+            qs += v
+        qq = qs * qs
+        for m in range(n):
+            qq += q[m] * q[m]
+        if not qq > 0.0:
+            break
+        alpha = gamma / qq
+        for m in range(n):
+            x[m] += alpha * q[m]
+        c -= alpha * qs
+        new = 0.0
+        for r in range(n_free):
+            yf[r] += alpha * df[r]
+            i = oi[r]
+            k = op[r]
+            v = c - (g[r, 0] * x[i] + g[r, 1] * x[i + 1] + g[r, 2] * x[i + 2]
+                     + g[r, 3] * x[k] + g[r, 4] * x[k + 1] + g[r, 5] * x[k + 2])
+            sf[r] = v
+            new += v * v
+        beta = new / gamma
+        gamma = new
+        for r in range(n_free):
+            df[r] = sf[r] + beta * df[r]
+        done = gamma <= stop
+    for r in range(n_free):
+        y[free[r]] = yf[r]
+    return done
+
+
+@jit
+def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
+    """Min-norm point of the hull of ``K`` joint gradients, by block principal pivoting.
+
+    Parameters
+    ----------
+    grad : (K, 6) float64 vectors: entries 0-2 on image ``img[a]``, 3-5 on point ``pt[a]``.
+    img : (K,) int64 in ``[0, n_img)``.  pt : (K,) int64 in ``[0, n_pt)``.
+    n_img, n_pt : int, sizes of the compact image and point ranges.
+    init : (K,) float64 warm-start weights (zeros for none): the start of the solves.
+    weights : (K,) float64, written: the convex weights where the call succeeds.
+
+    Returns
+    -------
+    (sq, ok) : ``||x||^2`` of the min-norm point and whether the optimality
+        conditions hold (recomputed from the weights); ``ok`` False: use Wolfe.
+    """
+    K = grad.shape[0]
+    for a in range(K):
+        weights[a] = 0.0
+    if K == 0:
+        return 0.0, False
+    x_img = np.zeros((n_img, 3))
+    x_pt = np.zeros((n_pt, 3))
+    x = np.zeros(3 * (n_img + n_pt))
+    q = np.zeros(3 * (n_img + n_pt))
+    s = np.zeros(K)
+    y = np.zeros(K)
+    is_free = np.ones(K, dtype=np.bool_)  # all free first: the support is nearly all
+    free = np.empty(K, dtype=np.int64)
+    total = 0.0
+    for a in range(K):
+        total += max(init[a], 0.0)
+    if total > 0.0:
+        for a in range(K):
+            y[a] = max(init[a], 0.0) / total  # y = lam / (1 + ||x||^2), about lam
+    best_bad = K + 1
+    backup = BACKUP
+    tol = CG_LOOSE
+    for _ in range(MAX_PIVOTS):
+        n_free = 0
+        for a in range(K):
+            if is_free[a]:
+                free[n_free] = a
+                n_free += 1
+            else:
+                y[a] = 0.0
+        if n_free == 0:
+            return 0.0, False
+        # an unfinished solve still points the exchanges the right way (the first,
+        # with every piece free, can be nearly singular); only a finished one ends
+        converged = _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, 2 * n_free + 100)
+        sigma = _product(grad, img, pt, free, n_free, y, x_img, x_pt)
+        dual_tol = max(DUAL_TOL, 10.0 * tol)  # a loose solve's duals are that uncertain
+        n_bad = 0
+        last_bad = -1
+        for a in range(K):
+            if is_free[a]:
+                bad = y[a] < 0.0
+            else:
+                bad = _dot(grad, img, pt, a, x_img, x_pt) + sigma - 1.0 < -dual_tol
+            if bad:
+                n_bad += 1
+                last_bad = a
+                s[a] = 1.0  # mark
+            else:
+                s[a] = 0.0
+        if n_bad == 0 and tol > CG_TOL:
+            tol = CG_TOL  # the same free set, solved tight and checked again
+            continue
+        if n_bad == 0:
+            if not (converged and sigma > 0.0):
+                return 0.0, False
+            for r in range(n_free):
+                a = free[r]
+                weights[a] = y[a] / sigma
+            _product(grad, img, pt, free, n_free, weights, x_img, x_pt)
+            return _sumsq(x_img, x_pt), True
+        if n_bad < best_bad:
+            best_bad = n_bad
+            backup = BACKUP
+            for a in range(K):
+                if s[a] > 0.0:
+                    is_free[a] = not is_free[a]
+        elif backup > 0:
+            backup -= 1
+            for a in range(K):
+                if s[a] > 0.0:
+                    is_free[a] = not is_free[a]
+        else:
+            is_free[last_bad] = not is_free[last_bad]
+    return 0.0, False
+
+
+def min_norm_nnls(grad, img, pt, n_img, n_pt, init):
+    """Python front end of :func:`min_norm_point_nnls`: ``(weights, sq, ok)``."""
+    weights = np.empty(grad.shape[0])
+    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights)
+    return weights, float(sq), bool(ok)
+

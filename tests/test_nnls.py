@@ -1,0 +1,114 @@
+"""The min-norm point as non-negative least squares (block principal pivoting, CGLS).
+
+Compared with the convex QP over the simplex solved by Clarabel and with Wolfe's
+algorithm on the same joint gradients; the optimality conditions of the weights
+returned are checked from scratch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_wolfe import _joint_case, _qp_min_norm
+
+from krot_colmap.kernels import joint, wolfe
+from krot_colmap.kernels.nnls import min_norm_nnls
+
+
+def _kkt_gap(V, w):
+    """Largest violation of the min-norm point's optimality: ``<x, p_j> >= ||x||^2`` for
+    every ``j``, with equality on the support."""
+    x = V.T @ w
+    v = V @ x
+    xx = float(x @ x)
+    return max(float(xx - v.min()), float(np.abs(v[w > 0] - xx).max()))
+
+
+@pytest.mark.parametrize(
+    "k, n_images, n_points, drift",
+    [(60, 8, 40, 0.5), (300, 30, 140, 0.6), (800, 120, 500, 0.3), (1500, 400, 700, 0.2), (400, 40, 150, 2.0)],
+)
+def test_nnls_matches_the_qp_and_wolfe(k, n_images, n_points, drift):
+    rng = np.random.default_rng(k + n_images)
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
+    _, img = np.unique(obs_image, return_inverse=True)
+    _, pt = np.unique(obs_point, return_inverse=True)
+    w, sq, ok = min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, np.zeros(k))
+    assert ok
+    assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+    assert sq == pytest.approx(float(np.sum((V.T @ w) ** 2)), rel=1e-10, abs=1e-16)
+    assert _kkt_gap(V, w) < 1e-10
+    w_wolfe = np.empty(k)
+    sq_wolfe = wolfe.min_norm_point_sparse(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1,
+                                           pt.max() + 1, w_wolfe, 50 + 5 * k, np.zeros(k), np.empty((0, 0)))  # fmt: skip
+    assert sq == pytest.approx(sq_wolfe, rel=1e-8, abs=1e-14)
+    assert np.linalg.norm(V.T @ (w - w_wolfe)) <= 1e-6 * np.sqrt(max(sq_wolfe, 1e-12))
+    if k <= 400:  # the interior-point reference (dense Gram matrix)
+        _, sq_ref = _qp_min_norm(np.ascontiguousarray(V @ V.T))
+        assert sq <= sq_ref + 1e-8 * max(sq_ref, 1e-6) + 1e-10
+
+
+def test_origin_inside_the_hull_gives_a_zero_min_norm_point():
+    """The certificate's case: zero in the hull (a stationary point)."""
+    rng = np.random.default_rng(5)
+    k = 500
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 20, 60, 0.0)
+    _, img = np.unique(obs_image, return_inverse=True)
+    _, pt = np.unique(obs_point, return_inverse=True)
+    w, sq, ok = min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, np.zeros(k))
+    assert ok
+    _, sq_ref = _qp_min_norm(np.ascontiguousarray(V @ V.T))
+    assert sq_ref < 1e-12  # the case is what it says
+    assert np.linalg.norm(V.T @ w) < 1e-6
+
+
+def test_a_warm_start_from_perturbed_weights_gives_the_same_point():
+    rng = np.random.default_rng(21)
+    k = 700
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 90, 300, 0.4)
+    _, img = np.unique(obs_image, return_inverse=True)
+    _, pt = np.unique(obs_point, return_inverse=True)
+    args = (grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1)
+    w_cold, sq_cold, ok = min_norm_nnls(*args, np.zeros(k))
+    assert ok
+    init = w_cold * rng.uniform(0.5, 1.5, k)
+    init[rng.choice(k, k // 5, replace=False)] = 0.0  # some pieces new to the step
+    w, sq, ok = min_norm_nnls(*args, init)
+    assert ok
+    assert sq == pytest.approx(sq_cold, rel=1e-9, abs=1e-15)
+    assert _kkt_gap(V, w) < 1e-10
+
+
+def test_duplicate_pieces_still_give_the_min_norm_point():
+    rng = np.random.default_rng(22)
+    k = 400
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 40, 160, 0.6)
+    for a in range(1, 40):  # exact copies: the normal matrix of the free set is singular
+        obs_image[a], obs_point[a], grad[a] = obs_image[0], obs_point[0], grad[0]
+        V[a] = V[0]
+    w, m = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
+    assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+    assert m == pytest.approx(float(np.linalg.norm(V.T @ w)), rel=1e-9, abs=1e-13)
+    _, sq_ref = _qp_min_norm(np.ascontiguousarray(V @ V.T))
+    assert m**2 <= sq_ref + 1e-8 * max(sq_ref, 1e-6) + 1e-10
+
+
+def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
+    rng = np.random.default_rng(23)
+    k = 400
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 40, 160, 0.6)
+    assert k >= joint.NNLS_MIN
+    calls = []
+
+    def failing(*args):
+        calls.append(1)
+        return np.zeros(k), 0.0, False
+
+    w_nnls, m_nnls = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
+    monkeypatch.setattr(joint, "_joint_nnls", failing)
+    w, m = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
+    assert calls  # the NNLS path was tried first
+    monkeypatch.setattr(joint, "NNLS_MIN", 10**9)
+    w_wolfe, m_wolfe = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
+    assert np.array_equal(w, w_wolfe) and m == m_wolfe  # Wolfe's answer, bit for bit
+    assert m_nnls == pytest.approx(m_wolfe, rel=1e-8, abs=1e-13)
