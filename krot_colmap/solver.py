@@ -269,7 +269,9 @@ class _Joint:
         )  # fmt: skip
         if not alpha > 0.0 or not np.isfinite(f_screen):
             return None
+        # apply_step clears the direction: kept with the variables, for a miss
         t_old, X_old = t[images], X[points]
+        dt_old, dX_old = self.dt[images], self.dX[points]
         apply_step(t, X, self.dt, self.dX, alpha, images, points)
         if self.err_try.size < moved.size:
             self.err_try = np.empty(moved.size)
@@ -279,6 +281,8 @@ class _Joint:
         if not (np.isfinite(f_new) and f_new <= float(new[pos].max())):
             t[images] = t_old  # another observation set the max: not the exact step
             X[points] = X_old
+            self.dt[images] = dt_old
+            self.dX[points] = dX_old
             self.screen_misses += 1
             return None
         scatter_values(err, moved, new)

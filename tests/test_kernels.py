@@ -274,6 +274,32 @@ def test_joint_direction_and_step_match_dense_numpy():
         assert not dt.any() and not dX.any()
 
 
+def test_moved_observations_by_scan_match_the_lists_and_screen_positions():
+    """The scan over every observation gives the same moved set as the walk over the
+    images' and points' lists (sorted, without the gauge image's own observations)."""
+    rng = np.random.default_rng(221)
+    R, focal, uv, oi, op, t, X, _ = random_scene(rng, 8, 60, noise_px=1.0)
+    p = build_problem(R, focal, uv, oi, op, np.arange(len(t)) + 1, np.arange(len(X)) + 100)
+    img_mark = np.zeros(p.n_images, dtype=np.int64)
+    pt_mark = np.zeros(p.n_points, dtype=np.int64)
+    stamp = np.zeros(p.n_obs, dtype=np.int64)
+    fixed = 3
+    for tag in range(1, 8):
+        images = np.sort(rng.choice(p.n_images, int(rng.integers(0, 4)), replace=False)).astype(np.int64)
+        points = np.sort(rng.choice(p.n_points, int(rng.integers(0, 20)), replace=False)).astype(np.int64)
+        img_mark[images] = tag
+        img_mark[fixed] = tag  # joint_direction marks the gauge image too
+        pt_mark[points] = tag
+        moving = images[images != fixed]
+        walk = joint.moved_observations(p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, moving, points, stamp, tag)
+        for n_chunks in (1, 3, 7):
+            scan = joint.moved_observations_scan(p.obs_image, p.obs_point, img_mark, pt_mark, tag, fixed, n_chunks)
+            np.testing.assert_array_equal(scan, np.sort(walk))
+        err = rng.uniform(0.0, 2.0, p.n_obs)
+        pos = joint.screen_positions(err, scan, 1.2)
+        np.testing.assert_array_equal(pos, np.flatnonzero(err[scan] >= 1.2))
+
+
 @pytest.mark.parametrize("norm", NORMS, ids=NORM_IDS)
 def test_joint_active_gradients_threshold(norm):
     """Exactly the pieces at or above ``thresh`` among ``cand`` come back."""

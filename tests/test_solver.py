@@ -138,3 +138,43 @@ def test_the_nnls_min_norm_path_on_every_band_reaches_the_optimum(model, monkeyp
     p, result = _solve(path, "2")
     _assert_within_0p1_percent(p, result, "2")
     assert len(used) > 10 and sum(used) > 0.9 * len(used)  # the path was taken
+
+
+def _one_joint_step(p, t, X, monkeypatch, screen_min, screen):
+    """One joint step from ``(t, X)`` with the given screening settings."""
+    from krot_colmap import solver
+    from krot_colmap.kernels.residuals import NORM_CODES
+
+    monkeypatch.setattr(solver, "SCREEN_MIN", screen_min)
+    monkeypatch.setattr(solver, "SCREEN", screen)
+    t, X = t.copy(), X.copy()
+    err = residuals(p, t, X)
+    joint = solver._Joint(p, NORM_CODES["2"], 0, SolverOptions())
+    mnorm, moved = joint.step(t, X, err, 2e-3, 1e-12)
+    return t, X, err, moved, joint
+
+
+@pytest.mark.parametrize("screen", [0.05, 1e-9])
+def test_a_screened_joint_step_is_the_full_line_search_step(monkeypatch, screen):
+    """The line search over the moved observations near the max, checked over all of
+    them, takes the full line search's step; where the check fails (a band too narrow
+    to hold the new max) the step is undone and the full line search runs."""
+    ex = extract(read_model(SAMPLES / "sacre-coeur"))
+    p = ex.problem
+    t0, X0 = initial_solution(p)
+    start = solve(p, t0, X0, SolverOptions(max_sweeps=3))  # errors crowding at the max
+    t0, X0 = start.t, start.X
+    t_full, X_full, err_full, moved_full, _ = _one_joint_step(p, t0, X0, monkeypatch, 10**12, screen)
+    t_s, X_s, err_s, moved_s, joint = _one_joint_step(p, t0, X0, monkeypatch, 0, screen)
+    assert moved_full and moved_s
+    if screen > 1e-6:
+        assert joint.screened == 1 and joint.screen_misses == 0
+        np.testing.assert_allclose(t_s, t_full, rtol=0, atol=1e-9 * np.abs(t_full).max())
+        np.testing.assert_allclose(X_s, X_full, rtol=0, atol=1e-9 * np.abs(X_full).max())
+        assert err_s.max() == pytest.approx(err_full.max(), rel=1e-9)
+        np.testing.assert_allclose(err_s, residuals(p, t_s, X_s), rtol=1e-12, atol=1e-12)
+    else:  # only the max observation screened: another one ends above it
+        assert joint.screened == 0 and joint.screen_misses == 1
+        np.testing.assert_array_equal(t_s, t_full)
+        np.testing.assert_array_equal(X_s, X_full)
+        np.testing.assert_array_equal(err_s, err_full)
