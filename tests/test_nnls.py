@@ -15,6 +15,13 @@ from krot_colmap.kernels import joint, wolfe
 from krot_colmap.kernels.nnls import min_norm_nnls
 
 
+def _nnls(grad, obs_image, obs_point, init):
+    """:func:`min_norm_nnls` on compact image and point ids."""
+    _, img = np.unique(obs_image, return_inverse=True)
+    _, pt = np.unique(obs_point, return_inverse=True)
+    return min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, init)
+
+
 def _kkt_gap(V, w):
     """Largest violation of the min-norm point's optimality: ``<x, p_j> >= ||x||^2`` for
     every ``j``, with equality on the support."""
@@ -31,13 +38,13 @@ def _kkt_gap(V, w):
 def test_nnls_matches_the_qp_and_wolfe(k, n_images, n_points, drift):
     rng = np.random.default_rng(k + n_images)
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
-    _, img = np.unique(obs_image, return_inverse=True)
-    _, pt = np.unique(obs_point, return_inverse=True)
-    w, sq, ok = min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, np.zeros(k))
+    w, sq, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
     assert ok
     assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
     assert sq == pytest.approx(float(np.sum((V.T @ w) ** 2)), rel=1e-10, abs=1e-16)
     assert _kkt_gap(V, w) < 1e-10
+    _, img = np.unique(obs_image, return_inverse=True)
+    _, pt = np.unique(obs_point, return_inverse=True)
     w_wolfe = np.empty(k)
     sq_wolfe = wolfe.min_norm_point_sparse(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1,
                                            pt.max() + 1, w_wolfe, 50 + 5 * k, np.zeros(k), np.empty((0, 0)))  # fmt: skip
@@ -53,9 +60,7 @@ def test_origin_inside_the_hull_gives_a_zero_min_norm_point():
     rng = np.random.default_rng(5)
     k = 500
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 20, 60, 0.0)
-    _, img = np.unique(obs_image, return_inverse=True)
-    _, pt = np.unique(obs_point, return_inverse=True)
-    w, sq, ok = min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, np.zeros(k))
+    w, sq, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
     assert ok
     _, sq_ref = _qp_min_norm(np.ascontiguousarray(V @ V.T))
     assert sq_ref < 1e-12  # the case is what it says
@@ -66,14 +71,11 @@ def test_a_warm_start_from_perturbed_weights_gives_the_same_point():
     rng = np.random.default_rng(21)
     k = 700
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 90, 300, 0.4)
-    _, img = np.unique(obs_image, return_inverse=True)
-    _, pt = np.unique(obs_point, return_inverse=True)
-    args = (grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1)
-    w_cold, sq_cold, ok = min_norm_nnls(*args, np.zeros(k))
+    w_cold, sq_cold, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
     assert ok
     init = w_cold * rng.uniform(0.5, 1.5, k)
     init[rng.choice(k, k // 5, replace=False)] = 0.0  # some pieces new to the step
-    w, sq, ok = min_norm_nnls(*args, init)
+    w, sq, ok = _nnls(grad, obs_image, obs_point, init)
     assert ok
     assert sq == pytest.approx(sq_cold, rel=1e-9, abs=1e-15)
     assert _kkt_gap(V, w) < 1e-10

@@ -43,43 +43,32 @@ BACKUP = 3  # full exchanges allowed without fewer violations before single ones
 
 
 @jit_reassoc
-def _product(grad, img, pt, idx, n, y, x_img, x_pt):
-    """``x = sum_r y[idx[r]] p_idx[r]`` into ``x_img, x_pt``; returns ``sum_r y[idx[r]]``."""
-    x_img[:] = 0.0
-    x_pt[:] = 0.0
+def _scatter(g, oi, op, n, v, out):
+    """``out = sum_r v[r] p_r`` over the first ``n`` vectors, at the flat offsets ``oi``
+    (image part) and ``op`` (point part); returns ``sum v[:n]``."""
+    out[:] = 0.0
     total = 0.0
     for r in range(n):
-        a = idx[r]
-        ya = y[a]
-        i = img[a]
-        k = pt[a]
-        x_img[i, 0] += ya * grad[a, 0]
-        x_img[i, 1] += ya * grad[a, 1]
-        x_img[i, 2] += ya * grad[a, 2]
-        x_pt[k, 0] += ya * grad[a, 3]
-        x_pt[k, 1] += ya * grad[a, 4]
-        x_pt[k, 2] += ya * grad[a, 5]
-        total += ya
+        w = v[r]
+        i = oi[r]
+        k = op[r]
+        out[i] += w * g[r, 0]
+        out[i + 1] += w * g[r, 1]
+        out[i + 2] += w * g[r, 2]
+        out[k] += w * g[r, 3]
+        out[k + 1] += w * g[r, 4]
+        out[k + 2] += w * g[r, 5]
+        total += w
     return total
 
 
 @jit_reassoc
-def _dot(grad, img, pt, a, x_img, x_pt):
-    """``<p_a, x>``."""
-    i = img[a]
-    k = pt[a]
-    return (grad[a, 0] * x_img[i, 0] + grad[a, 1] * x_img[i, 1] + grad[a, 2] * x_img[i, 2]
-            + grad[a, 3] * x_pt[k, 0] + grad[a, 4] * x_pt[k, 1] + grad[a, 5] * x_pt[k, 2])
-
-
-@jit_reassoc
-def _sumsq(v_img, v_pt):
-    total = 0.0
-    for i in range(v_img.shape[0]):
-        total += v_img[i, 0] * v_img[i, 0] + v_img[i, 1] * v_img[i, 1] + v_img[i, 2] * v_img[i, 2]
-    for k in range(v_pt.shape[0]):
-        total += v_pt[k, 0] * v_pt[k, 0] + v_pt[k, 1] * v_pt[k, 1] + v_pt[k, 2] * v_pt[k, 2]
-    return total
+def _gather(g, oi, op, r, x):
+    """``<p_r, x>`` for a flat ``x`` (offsets as in :func:`_scatter`)."""
+    i = oi[r]
+    k = op[r]
+    return (g[r, 0] * x[i] + g[r, 1] * x[i + 1] + g[r, 2] * x[i + 2]
+            + g[r, 3] * x[k] + g[r, 4] * x[k + 1] + g[r, 5] * x[k + 2])
 
 
 @jit_reassoc
@@ -115,26 +104,10 @@ def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
         op[r] = 3 * (n_img + pt[a])
         yf[r] = y[a]
     n = x.shape[0]
-    x[:] = 0.0
-    sigma = 0.0
-    for r in range(n_free):
-        v = yf[r]
-        i = oi[r]
-        k = op[r]
-        x[i] += v * g[r, 0]
-        x[i + 1] += v * g[r, 1]
-        x[i + 2] += v * g[r, 2]
-        x[k] += v * g[r, 3]
-        x[k + 1] += v * g[r, 4]
-        x[k + 2] += v * g[r, 5]
-        sigma += v
-    c = 1.0 - sigma  # the last residual entry; the others are -x
+    c = 1.0 - _scatter(g, oi, op, n_free, yf, x)  # the last residual entry; the others are -x
     gamma = 0.0
     for r in range(n_free):
-        i = oi[r]
-        k = op[r]
-        v = c - (g[r, 0] * x[i] + g[r, 1] * x[i + 1] + g[r, 2] * x[i + 2]
-                 + g[r, 3] * x[k] + g[r, 4] * x[k + 1] + g[r, 5] * x[k + 2])
+        v = c - _gather(g, oi, op, r, x)
         sf[r] = v
         df[r] = v
         gamma += v * v
@@ -143,19 +116,7 @@ def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
     for _ in range(max_iter):
         if done:
             break
-        q[:] = 0.0
-        qs = 0.0
-        for r in range(n_free):
-            v = df[r]
-            i = oi[r]
-            k = op[r]
-            q[i] += v * g[r, 0]
-            q[i + 1] += v * g[r, 1]
-            q[i + 2] += v * g[r, 2]
-            q[k] += v * g[r, 3]
-            q[k + 1] += v * g[r, 4]
-            q[k + 2] += v * g[r, 5]
-            qs += v
+        qs = _scatter(g, oi, op, n_free, df, q)
         qq = qs * qs
         for m in range(n):
             qq += q[m] * q[m]
@@ -168,10 +129,7 @@ def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
         new = 0.0
         for r in range(n_free):
             yf[r] += alpha * df[r]
-            i = oi[r]
-            k = op[r]
-            v = c - (g[r, 0] * x[i] + g[r, 1] * x[i + 1] + g[r, 2] * x[i + 2]
-                     + g[r, 3] * x[k] + g[r, 4] * x[k + 1] + g[r, 5] * x[k + 2])
+            v = c - _gather(g, oi, op, r, x)
             sf[r] = v
             new += v * v
         beta = new / gamma
@@ -206,12 +164,12 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
         weights[a] = 0.0
     if K == 0:
         return 0.0, False
-    x_img = np.zeros((n_img, 3))
-    x_pt = np.zeros((n_pt, 3))
     x = np.zeros(3 * (n_img + n_pt))
     q = np.zeros(3 * (n_img + n_pt))
     s = np.zeros(K)
     y = np.zeros(K)
+    oi = 3 * img  # each vector's offsets in the flat x: image part, then point part
+    op = 3 * (n_img + pt)
     is_free = np.ones(K, dtype=np.bool_)  # all free first: the support is nearly all
     free = np.empty(K, dtype=np.int64)
     total = 0.0
@@ -236,7 +194,7 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
         # an unfinished solve still points the exchanges the right way (the first,
         # with every piece free, can be nearly singular); only a finished one ends
         converged = _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, 2 * n_free + 100)
-        sigma = _product(grad, img, pt, free, n_free, y, x_img, x_pt)
+        sigma = _scatter(grad, oi, op, K, y, x)  # from scratch; y is zero off the free set
         dual_tol = max(DUAL_TOL, 10.0 * tol)  # a loose solve's duals are that uncertain
         n_bad = 0
         last_bad = -1
@@ -244,7 +202,7 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
             if is_free[a]:
                 bad = y[a] < 0.0
             else:
-                bad = _dot(grad, img, pt, a, x_img, x_pt) + sigma - 1.0 < -dual_tol
+                bad = _gather(grad, oi, op, a, x) + sigma - 1.0 < -dual_tol
             if bad:
                 n_bad += 1
                 last_bad = a
@@ -260,8 +218,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
             for r in range(n_free):
                 a = free[r]
                 weights[a] = y[a] / sigma
-            _product(grad, img, pt, free, n_free, weights, x_img, x_pt)
-            return _sumsq(x_img, x_pt), True
+            _scatter(grad, oi, op, K, weights, x)
+            return np.sum(x * x), True
         if n_bad < best_bad:
             best_bad = n_bad
             backup = BACKUP
