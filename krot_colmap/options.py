@@ -27,7 +27,7 @@ class SolverOptions:
         down to ``cert_eps``.
     band_pieces : soft cap on the pieces in a joint step: a band holding more
         narrows by 4x (not below ``cert_eps``) until it holds at most this many.
-        The min-norm point costs about the cube of its pieces; on large scenes
+        The min-norm point's cost grows faster than its pieces; on large scenes
         the errors crowd at the max, and a 0.2 % band holds thousands.
     max_active : hard cap on the pieces in a joint step (the largest are kept);
         a truncated band lets the pieces just below it stop every step.

@@ -203,8 +203,10 @@ class _Joint:
         ``(obs, grad, weights, ||m||, max error)``.
 
         A band of more than ``band_pieces`` pieces narrows by 4x (not below
-        ``cert_eps``) first: the min-norm point costs about the cube of its
-        pieces, and on large scenes the errors crowd at the max.
+        ``cert_eps``) first: the min-norm point's cost grows faster than its
+        pieces (Wolfe's corral with about their cube, the NNLS path of large
+        bands with its solves' iterations too), and on large scenes the errors
+        crowd at the max.
         """
         p = self.p
         f, cand = self.band(err, eps)
