@@ -72,7 +72,7 @@ def _gather(g, oi, op, r, x):
 
 
 @jit_reassoc
-def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
+def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
     """Least squares ``min ||A_F y_F - b||`` by CGLS from the ``y`` given (in place).
 
     The free vectors are gathered into contiguous arrays first; ``x`` and ``q``
@@ -80,7 +80,8 @@ def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
 
     Parameters
     ----------
-    grad : (K, 6).  img, pt : (K,) compact image and point ids.  n_img : int.
+    grad : (K, 6).  oi_all, op_all : (K,) int64 offsets of each vector's image and
+        point parts in ``x`` (:func:`_scatter`).
     free : (K,) int64, its first ``n_free`` entries are the free set.
     y : (K,) float64, read at the free entries as the start, written there.
     x, q : (3 (n_img + n_pt),) float64 scratch; ``x`` ends as ``P_F y_F``.
@@ -100,8 +101,8 @@ def _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, max_iter):
         a = free[r]
         for e in range(6):
             g[r, e] = grad[a, e]
-        oi[r] = 3 * img[a]
-        op[r] = 3 * (n_img + pt[a])
+        oi[r] = oi_all[a]
+        op[r] = op_all[a]
         yf[r] = y[a]
     n = x.shape[0]
     c = 1.0 - _scatter(g, oi, op, n_free, yf, x)  # the last residual entry; the others are -x
@@ -166,8 +167,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
         return 0.0, False
     x = np.zeros(3 * (n_img + n_pt))
     q = np.zeros(3 * (n_img + n_pt))
-    s = np.zeros(K)
     y = np.zeros(K)
+    bad = np.zeros(K, dtype=np.bool_)  # the variables that break the conditions
     oi = 3 * img  # each vector's offsets in the flat x: image part, then point part
     op = 3 * (n_img + pt)
     is_free = np.ones(K, dtype=np.bool_)  # all free first: the support is nearly all
@@ -193,22 +194,19 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
             return 0.0, False
         # an unfinished solve still points the exchanges the right way (the first,
         # with every piece free, can be nearly singular); only a finished one ends
-        converged = _cgls(grad, img, pt, n_img, free, n_free, y, x, q, tol, 2 * n_free + 100)
+        converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100)
         sigma = _scatter(grad, oi, op, K, y, x)  # from scratch; y is zero off the free set
         dual_tol = max(DUAL_TOL, 10.0 * tol)  # a loose solve's duals are that uncertain
         n_bad = 0
         last_bad = -1
         for a in range(K):
             if is_free[a]:
-                bad = y[a] < 0.0
+                bad[a] = y[a] < 0.0
             else:
-                bad = _gather(grad, oi, op, a, x) + sigma - 1.0 < -dual_tol
-            if bad:
+                bad[a] = _gather(grad, oi, op, a, x) + sigma - 1.0 < -dual_tol
+            if bad[a]:
                 n_bad += 1
                 last_bad = a
-                s[a] = 1.0  # mark
-            else:
-                s[a] = 0.0
         if n_bad == 0 and tol > CG_TOL:
             tol = CG_TOL  # the same free set, solved tight and checked again
             continue
@@ -220,19 +218,17 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
                 weights[a] = y[a] / sigma
             _scatter(grad, oi, op, K, weights, x)
             return np.sum(x * x), True
-        if n_bad < best_bad:
+        if n_bad < best_bad:  # progress: exchange them all
             best_bad = n_bad
             backup = BACKUP
-            for a in range(K):
-                if s[a] > 0.0:
-                    is_free[a] = not is_free[a]
-        elif backup > 0:
+        elif backup > 0:  # no progress: a few more full exchanges
             backup -= 1
-            for a in range(K):
-                if s[a] > 0.0:
-                    is_free[a] = not is_free[a]
-        else:
+        else:  # then one at a time (Murty's rule), against cycling
             is_free[last_bad] = not is_free[last_bad]
+            continue
+        for a in range(K):
+            if bad[a]:
+                is_free[a] = not is_free[a]
     return 0.0, False
 
 
