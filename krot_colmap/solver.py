@@ -323,7 +323,8 @@ class _Joint:
             )  # fmt: skip
         if err is self.pool_err:
             # stamp holds this step's tag exactly at moved observations once the pool's
-            # update has marked them all (moved_observations marked those of the images)
+            # update has marked them all (moved_observations marked those of the images,
+            # moved_observations_scan none: no other observation carries the tag)
             self.pool = pool_update(self.pool, moved, err, self.pool_thresh, self.stamp, self.tag)
         return mnorm, f_new < f_old
 
