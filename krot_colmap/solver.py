@@ -21,7 +21,7 @@ import numba
 import numpy as np
 
 from .global_step import lawson_steps
-from .kernels.band import pool_band, pool_update
+from .kernels.band import pool_band, pool_update, screen_positions
 from .kernels.fdm import (
     FDM_EPS_MIN,
     FDM_EPS_START,
@@ -39,7 +39,6 @@ from .kernels.joint import (
     joint_min_norm,
     moved_observations,
     moved_observations_scan,
-    screen_positions,
 )
 from .kernels.residuals import (
     NORM_CODES,

@@ -19,6 +19,7 @@ import naive  # noqa: E402
 
 from krot_colmap.init import linear_solve  # noqa: E402
 from krot_colmap.kernels import fdm, joint, line_search, meb, residuals, subproblems  # noqa: E402
+from krot_colmap.kernels.band import screen_positions  # noqa: E402
 from krot_colmap.problem import build_problem  # noqa: E402
 
 NORMS = [2, 1, 0]
@@ -296,7 +297,7 @@ def test_moved_observations_by_scan_match_the_lists_and_screen_positions():
             scan = joint.moved_observations_scan(p.obs_image, p.obs_point, img_mark, pt_mark, tag, fixed, n_chunks)
             np.testing.assert_array_equal(scan, np.sort(walk))
         err = rng.uniform(0.0, 2.0, p.n_obs)
-        pos = joint.screen_positions(err, scan, 1.2)
+        pos = screen_positions(err, scan, 1.2)
         np.testing.assert_array_equal(pos, np.flatnonzero(err[scan] >= 1.2))
 
 

@@ -19,6 +19,31 @@ from ._jit import jit
 
 
 @jit
+def screen_positions(err, obs, thresh):
+    """Positions ``r`` (ascending) of the observations with ``err[obs[r]] >= thresh``.
+
+    Parameters
+    ----------
+    err : (n_obs,) float64 errors.  obs : (m,) int64 observations.  thresh : float.
+
+    Returns
+    -------
+    (k,) int64 positions into ``obs``.
+    """
+    k = 0
+    for r in range(obs.shape[0]):
+        if err[obs[r]] >= thresh:
+            k += 1
+    out = np.empty(k, dtype=np.int64)
+    k = 0
+    for r in range(obs.shape[0]):
+        if err[obs[r]] >= thresh:
+            out[k] = r
+            k += 1
+    return out
+
+
+@jit
 def pool_band(pool, err, eps, thresh):
     """Maximum and band ``err >= f (1 - eps)`` from the pool, if the pool holds them.
 
@@ -42,17 +67,7 @@ def pool_band(pool, err, eps, thresh):
     lo = f * (1.0 - eps)
     if not (lo >= thresh):
         return f, np.empty(0, dtype=np.int64), False
-    k = 0
-    for r in range(pool.shape[0]):
-        if err[pool[r]] >= lo:
-            k += 1
-    band = np.empty(k, dtype=np.int64)
-    k = 0
-    for r in range(pool.shape[0]):
-        if err[pool[r]] >= lo:
-            band[k] = pool[r]
-            k += 1
-    return f, band, True
+    return f, pool[screen_positions(err, pool, lo)], True
 
 
 @jit

@@ -395,22 +395,6 @@ def moved_observations_scan(obs_image, obs_point, img_mark, pt_mark, tag, fixed_
     return out
 
 
-@jit
-def screen_positions(err, moved, thresh):
-    """Positions ``r`` (ascending) of the moved observations with ``err[moved[r]] >= thresh``."""
-    k = 0
-    for r in range(moved.shape[0]):
-        if err[moved[r]] >= thresh:
-            k += 1
-    out = np.empty(k, dtype=np.int64)
-    k = 0
-    for r in range(moved.shape[0]):
-        if err[moved[r]] >= thresh:
-            out[k] = r
-            k += 1
-    return out
-
-
 # below this many moved observations per thread a chunk is not worth a thread
 CHUNK_MIN = 2048
 
