@@ -22,6 +22,15 @@ import numpy as np
 
 from .global_step import lawson_steps
 from .kernels.band import pool_band, pool_update, screen_positions
+from .kernels.drift import (
+    add_drift,
+    dirty_moved,
+    drift_kappa,
+    drift_reference,
+    mark_dirty,
+    moved_count,
+    window_observations,
+)
 from .kernels.fdm import (
     FDM_EPS_MIN,
     FDM_EPS_START,
@@ -63,6 +72,15 @@ SCREEN_MIN = 20_000
 # the moved observations come from one scan of all (in memory order) where the
 # moved images' and points' lists hold at least 1 / SCAN_SHARE of the observations
 SCAN_SHARE = 8
+# Scenes of this many observations or more leave the errors a joint step cannot
+# bring near the max unevaluated (kernels/drift.py): the windows hold the errors
+# within DRIFT_WINDOW of the max at the reference, the threshold lies DRIFT_MARGIN
+# below the screened band (the reference is rebuilt once the max has dropped that
+# far), and the observations of moved points may fill 1 / DIRTY_SHARE of all.
+DRIFT_MIN_OBS = 100_000
+DRIFT_WINDOW = 0.3
+DRIFT_MARGIN = 0.01
+DIRTY_SHARE = 4
 
 
 @dataclass
@@ -169,6 +187,21 @@ class _Joint:
         self.err_try = np.empty(0)  # scratch of the screened line search
         self.screened = 0
         self.screen_misses = 0
+        # the drift reference (kernels/drift.py), valid for the array self.ref_err:
+        # every other entry of it is exact or, with its true value, below self.theta
+        self.drift_on = problem.n_obs >= DRIFT_MIN_OBS
+        self.kappa = drift_kappa(norm)
+        self.wide = 2.0 * max(opts.joint_eps, opts.cert_eps)  # the pool's widest band
+        self.ref_err = None
+        self.err_ref = np.empty(0)
+        self.drift = np.zeros(problem.n_images)
+        self.pt_dirty = np.zeros(problem.n_points, dtype=np.bool_)
+        self.dirty_obs = np.empty(problem.n_obs // DIRTY_SHARE + 1, dtype=np.int64)
+        self.n_dirty = 0
+        self.err_scr = np.empty(0)
+        self.drift_steps = 0  # steps that left errors unevaluated
+        self.unevaluated = 0  # moved observations they left
+        self.references = 0
 
     def band(self, err, eps):
         """``(f, obs)``: the max error and the sorted observations with ``err >= f (1 - eps)``,
@@ -290,10 +323,134 @@ class _Joint:
         self.screened += 1
         return f_new
 
+    def _reference(self, t, X, err):
+        """Build the drift reference at ``(t, X)``; ``err`` must be exact everywhere."""
+        p = self.p
+        f = float(err.max())
+        self.ref_err = None
+        if not np.isfinite(f) or f <= 0.0:
+            return False
+        self.f_ref = f
+        self.theta = f * (1.0 - max(SCREEN, self.wide) - DRIFT_MARGIN)
+        self.window_lo = f * (1.0 - DRIFT_WINDOW)
+        self.err_ref = err.copy()
+        self.c_max, self.depth_min, self.win_ptr, self.win_obs = drift_reference(
+            p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, t, X, err, self.window_lo
+        )  # fmt: skip
+        self.drift[:] = 0.0
+        self.pt_dirty[:] = False
+        self.n_dirty = 0
+        self.ref_err = err
+        self.references += 1
+        return True
+
+    def exact(self, t, X, err):
+        """Evaluate every error of ``err`` again where the drift reference left some
+        unevaluated (the same values elsewhere), and drop the reference."""
+        if self.ref_err is err:
+            p = self.p
+            reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, err)
+        self.ref_err = None
+
+    def _drift_ready(self, t, X, err, f_old):
+        """Whether this step may leave errors unevaluated; builds the reference at the
+        first step on a new ``err`` and again once the max has dropped below its range."""
+        if not self.drift_on:
+            return False
+        if not np.isfinite(f_old):
+            self.exact(t, X, err)
+            return False
+        if self.ref_err is err and f_old * (1.0 - max(SCREEN, self.wide)) >= self.theta:
+            return True
+        self.exact(t, X, err)
+        return self._reference(t, X, err)
+
+    def _drift_screened(self, t, X, err, f_old, images, points):
+        """:meth:`_screened_step` evaluating only the moved observations that a bound
+        cannot keep below ``self.theta``.
+
+        Returns the new max over the moved observations and the evaluated ones,
+        ``None`` where the full line search must run (as :meth:`_screened_step`),
+        or ``False`` where the reference cannot cover the step (then it is
+        dropped and ``err`` is exact).  The step, the errors at or above the
+        threshold and every decision are those of :meth:`_screened_step`: the
+        moved observations it screens are those near the max, all of which this
+        evaluates, and none it leaves can end above the new max.
+        """
+        p = self.p
+        n = mark_dirty(points, self.pt_dirty, p.pt_ptr, p.pt_obs, self.dirty_obs, self.n_dirty)
+        if n < 0:
+            self.exact(t, X, err)
+            return False
+        self.n_dirty = n
+        n_moved = moved_count(
+            images, points, p.cam_ptr, p.pt_ptr, p.pt_obs, p.obs_image, self.img_mark, self.tag, self.fixed
+        )  # fmt: skip
+        if n_moved < SCREEN_MIN:
+            return None
+
+        def unsafe():
+            return window_observations(
+                self.win_ptr, self.win_obs, self.err_ref, p.obs_point, self.pt_dirty, images, self.drift,
+                self.c_max, self.depth_min, self.kappa, self.f_ref, self.window_lo, self.theta,
+            )  # fmt: skip
+
+        win, ok = unsafe()
+        if not ok:
+            self.exact(t, X, err)
+            return False
+        dirty = dirty_moved(
+            self.dirty_obs, self.n_dirty, p.obs_image, p.obs_point, self.img_mark, self.pt_mark, self.tag, self.fixed
+        )  # fmt: skip
+        cand = np.concatenate((win, dirty))
+        screened = cand[screen_positions(err, cand, f_old * (1.0 - SCREEN))]
+        if screened.size == 0 or 2 * screened.size > n_moved:
+            return None
+        alpha, f_screen = joint_line_search(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.dt, self.dX, screened,
+            self.norm, LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
+        )  # fmt: skip
+        if not alpha > 0.0 or not np.isfinite(f_screen):
+            return None
+        t_old, X_old = t[images], X[points]
+        dt_old, dX_old = self.dt[images], self.dX[points]
+        drift_old = self.drift[images]
+        add_drift(self.drift, self.dt, alpha, images)
+        apply_step(t, X, self.dt, self.dX, alpha, images, points)
+        win, ok = unsafe()
+        changed = np.concatenate((win, dirty))
+        if ok:
+            if self.err_try.size < changed.size:
+                self.err_try = np.empty(changed.size)
+            new = self.err_try[: changed.size]
+            reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, changed, new)
+            if self.err_scr.size < screened.size:
+                self.err_scr = np.empty(screened.size)
+            new_s = self.err_scr[: screened.size]
+            reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, screened, new_s)
+            f_new = float(new.max())
+        if not ok or not (np.isfinite(f_new) and f_new <= float(new_s.max())):
+            t[images] = t_old  # not the exact step (or not covered): undone
+            X[points] = X_old
+            self.dt[images] = dt_old
+            self.dX[points] = dX_old
+            self.drift[images] = drift_old
+            if not ok:
+                self.exact(t, X, err)
+                return False
+            self.screen_misses += 1
+            return None
+        scatter_values(err, changed, new)
+        self.screened += 1
+        self.drift_steps += 1
+        self.unevaluated += n_moved - changed.size
+        return f_new, changed
+
     def step(self, t, X, err, eps, tol):
         """One joint step in place unless certified; returns (min-norm residual, moved?).
 
-        ``err`` is updated in place at the observations the step moves.
+        ``err`` is updated in place at the observations the step moves (on large
+        scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
         """
         p = self.p
         obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps)
@@ -306,9 +463,22 @@ class _Joint:
             obs, grad, weights / mnorm, p.obs_image, p.obs_point, self.fixed, dt, dX,
             self.img_mark, self.pt_mark, self.tag,
         )  # fmt: skip
-        moved = self._moved(images, points)
-        f_new = self._screened_step(t, X, err, f_old, images, points, moved)
+        moved = None
+        f_new = None
+        lazy = self._drift_ready(t, X, err, f_old)
+        if lazy:
+            out = self._drift_screened(t, X, err, f_old, images, points)
+            if out is False:
+                lazy = False  # err is exact again
+            elif out is not None:
+                f_new, changed = out
+        if not lazy:
+            moved = self._moved(images, points)
+            f_new = self._screened_step(t, X, err, f_old, images, points, moved)
+            changed = moved
         if f_new is None:  # the line search over every moved observation
+            if moved is None:
+                moved = self._moved(images, points)
             alpha, f_new = joint_line_search(
                 p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, moved, self.norm,
                 LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
@@ -316,15 +486,19 @@ class _Joint:
             if not alpha > 0.0 or not np.isfinite(f_new):
                 clear_direction(dt, dX, images, points)
                 return mnorm, False
+            if lazy:
+                add_drift(self.drift, dt, alpha, images)
             apply_step(t, X, dt, dX, alpha, images, points)
             reprojection_errors_at(
                 p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, err
             )  # fmt: skip
+            changed = moved
         if err is self.pool_err:
             # stamp holds this step's tag exactly at moved observations once the pool's
             # update has marked them all (moved_observations marked those of the images,
-            # moved_observations_scan none: no other observation carries the tag)
-            self.pool = pool_update(self.pool, moved, err, self.pool_thresh, self.stamp, self.tag)
+            # moved_observations_scan and the drift path none: no other observation
+            # carries the tag)
+            self.pool = pool_update(self.pool, changed, err, self.pool_thresh, self.stamp, self.tag)
         return mnorm, f_new < f_old
 
 
@@ -421,6 +595,7 @@ def solve(
         if time.perf_counter() > deadline:
             result.time_limited = True
             break
+    joint.exact(t, X, err)  # the errors a joint step left unevaluated
     mnorm = joint.min_norm(t, X, err, opts.cert_eps)[3]
     result.errors = err
     result.stationarity = float(mnorm)
