@@ -49,6 +49,7 @@ from .kernels.joint import (
     moved_observations,
     moved_observations_scan,
 )
+from .kernels.nnls import CG_STEP, CG_TOL
 from .kernels.residuals import (
     NORM_CODES,
     depths,
@@ -230,9 +231,13 @@ class _Joint:
                 return f
         return float(err.max())
 
-    def min_norm(self, t, X, err, eps):
+    def min_norm(self, t, X, err, eps, cg_tol=CG_TOL):
         """The certificate's min-norm point on the pieces within ``eps`` of the max:
         ``(obs, grad, weights, ||m||, max error)``.
+
+        ``cg_tol`` is the tolerance of the last solve of the large bands' NNLS
+        path (:mod:`.kernels.nnls`): a step passes the looser ``CG_STEP``; its
+        ``||m||`` still bounds the exact one from above.
 
         A band of more than ``band_pieces`` pieces narrows by 4x (not below
         ``cert_eps``) first: the min-norm point's cost grows faster than its
@@ -258,7 +263,7 @@ class _Joint:
             same = self.last_obs[pos] == obs
             init[same] = self.last_weights[pos[same]]
         weights, mnorm = joint_min_norm(
-            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init
+            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol
         )
         order = np.argsort(obs, kind="stable")
         self.last_obs = obs[order]
@@ -451,9 +456,18 @@ class _Joint:
 
         ``err`` is updated in place at the observations the step moves (on large
         scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
+        The direction comes from a loose min-norm solve first, and from the exact
+        one where that does not descend.
         """
+        mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP)
+        if not moved and mnorm > tol:
+            mnorm, moved = self._step(t, X, err, eps, tol, CG_TOL)
+        return mnorm, moved
+
+    def _step(self, t, X, err, eps, tol, cg_tol):
+        """:meth:`step` with the given tolerance of the min-norm point's last solve."""
         p = self.p
-        obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps)
+        obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps, cg_tol)
         if obs.size == 0 or mnorm <= tol:
             return mnorm, False
         dt, dX = self.dt, self.dX

@@ -12,14 +12,14 @@ import pytest
 from test_wolfe import _joint_case, _qp_min_norm
 
 from krot_colmap.kernels import joint, wolfe
-from krot_colmap.kernels.nnls import min_norm_nnls
+from krot_colmap.kernels.nnls import CG_STEP, min_norm_nnls
 
 
-def _nnls(grad, obs_image, obs_point, init):
+def _nnls(grad, obs_image, obs_point, init, **kw):
     """:func:`min_norm_nnls` on compact image and point ids."""
     _, img = np.unique(obs_image, return_inverse=True)
     _, pt = np.unique(obs_point, return_inverse=True)
-    return min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, init)
+    return min_norm_nnls(grad, img.astype(np.int64), pt.astype(np.int64), img.max() + 1, pt.max() + 1, init, **kw)
 
 
 def _kkt_gap(V, w):
@@ -114,3 +114,18 @@ def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
     w_wolfe, m_wolfe = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
     assert np.array_equal(w, w_wolfe) and m == m_wolfe  # Wolfe's answer, bit for bit
     assert m_nnls == pytest.approx(m_wolfe, rel=1e-8, abs=1e-13)
+
+
+@pytest.mark.parametrize("k, n_images, n_points, drift", [(800, 120, 500, 0.3), (1500, 400, 700, 0.2)])
+def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, n_points, drift):
+    """The joint steps' loose last solve (``CG_STEP``) still returns convex weights, so
+    the norm it reports is that of a point of the hull: never below the exact one."""
+    rng = np.random.default_rng(k)
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
+    w, sq, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
+    w_loose, sq_loose, ok_loose = _nnls(grad, obs_image, obs_point, np.zeros(k), cg_tol=CG_STEP)
+    assert ok and ok_loose
+    assert np.all(w_loose >= 0.0) and abs(w_loose.sum() - 1.0) < 1e-12
+    assert sq_loose == pytest.approx(float(np.sum((V.T @ w_loose) ** 2)), rel=1e-10, abs=1e-16)
+    assert sq_loose >= sq * (1 - 1e-12)
+    assert sq_loose == pytest.approx(sq, rel=1e-3)

@@ -23,7 +23,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import jit, pjit
-from .nnls import min_norm_point_nnls
+from .nnls import CG_TOL, min_norm_point_nnls
 from .residuals import num_pieces, piece_signs, project_numerator
 from .wide_line_search import line_search_wide
 from .wolfe import DEPENDENT, affine_weights, joint_gram, min_norm_point_sparse
@@ -155,7 +155,7 @@ def _prune(grad, img, pt, corral, low):
     return corral, low
 
 
-def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
+def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, cg_tol=CG_TOL):
     """Min-norm point of the hull of sparse joint gradients (no Gram matrix is formed).
 
     Parameters
@@ -163,6 +163,8 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     obs : (K,) int64.  grad : (K, 6) unit vectors from :func:`active_gradients`.
     obs_image, obs_point : (n_obs,) int64.  max_iter : int.
     init : (K,) float64 warm-start weights (e.g. the last step's), zeros for none.
+    cg_tol : float, the NNLS path's last solve tolerance (:mod:`.nnls`; ``CG_STEP``
+        for a step's direction).
 
     Returns
     -------
@@ -170,7 +172,7 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init):
     norm_m : float, the norm of the min-norm point (the certificate residual).
     """
     if obs.size >= NNLS_MIN:
-        weights, sq, ok = _joint_nnls(obs, grad, obs_image, obs_point, init)
+        weights, sq, ok = _joint_nnls(obs, grad, obs_image, obs_point, init, cg_tol)
         if ok:
             return weights, math.sqrt(max(sq, 0.0))
     factor = _NO_FACTOR
@@ -223,11 +225,11 @@ def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
 
 
 @jit
-def _joint_nnls(obs, grad, obs_image, obs_point, init):
+def _joint_nnls(obs, grad, obs_image, obs_point, init, cg_tol):
     """:func:`joint_min_norm`'s non-negative least-squares path: ``(weights, sq, ok)``."""
     img, pt, n_img, n_pt = _compact_ids(obs, obs_image, obs_point)
     weights = np.empty(obs.shape[0])
-    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights)
+    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol)
     return weights, sq, ok
 
 

@@ -35,9 +35,14 @@ from ._jit import jit, jit_reassoc
 DUAL_TOL = 1e-12
 # CGLS stops when the normal-equation residual is this small per free variable:
 # CG_LOOSE while the free set is still changing (the signs it needs are seldom
-# that close to zero), CG_TOL for the solve whose optimality is checked at the end
+# that close to zero), CG_TOL for the solve whose optimality is checked at the end.
+# A joint step's direction needs no tight solve (CG_STEP: the loose solve is the
+# last one): its weights are still convex, so its norm still bounds the min-norm
+# point's from above, and the certificate stays sound (Lund (L)-shaped bands of
+# 2,012-3,456 pieces: 5.1-15.0 ms against 11.1-31.2 ms; the norms agree to 4 digits)
 CG_TOL = 1e-13
 CG_LOOSE = 1e-8
+CG_STEP = CG_LOOSE
 MAX_PIVOTS = 60  # exchanges of the free set before giving up (to Wolfe)
 BACKUP = 3  # full exchanges allowed without fewer violations before single ones
 
@@ -144,7 +149,7 @@ def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
 
 
 @jit
-def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
+def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol):
     """Min-norm point of the hull of ``K`` joint gradients, by block principal pivoting.
 
     Parameters
@@ -154,6 +159,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
     n_img, n_pt : int, sizes of the compact image and point ranges.
     init : (K,) float64 warm-start weights (zeros for none): the start of the solves.
     weights : (K,) float64, written: the convex weights where the call succeeds.
+    cg_tol : float, the last solve's tolerance (``CG_TOL``; at least ``CG_LOOSE``
+        makes the loose solve the last one).
 
     Returns
     -------
@@ -207,8 +214,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
             if bad[a]:
                 n_bad += 1
                 last_bad = a
-        if n_bad == 0 and tol > CG_TOL:
-            tol = CG_TOL  # the same free set, solved tight and checked again
+        if n_bad == 0 and tol > cg_tol:
+            tol = cg_tol  # the same free set, solved tight and checked again
             continue
         if n_bad == 0:
             if not (converged and sigma > 0.0):
@@ -232,9 +239,9 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights):
     return 0.0, False
 
 
-def min_norm_nnls(grad, img, pt, n_img, n_pt, init):
+def min_norm_nnls(grad, img, pt, n_img, n_pt, init, cg_tol=CG_TOL):
     """Python front end of :func:`min_norm_point_nnls`: ``(weights, sq, ok)``."""
     weights = np.empty(grad.shape[0])
-    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights)
+    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol)
     return weights, float(sq), bool(ok)
 
