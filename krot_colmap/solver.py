@@ -66,7 +66,7 @@ logger = logging.getLogger(__name__)
 
 # A joint step moves every observation of the images and points it moves: on
 # large scenes nearly all of them.  Its line search runs over those within SCREEN
-# of the max only and is checked at its result over all (see _Joint._screened_step),
+# of the max only and is checked at its result over all (see _Joint._screened),
 # where this many or more are moved.
 SCREEN = 0.05
 SCREEN_MIN = 20_000
@@ -199,7 +199,6 @@ class _Joint:
         self.pt_dirty = np.zeros(problem.n_points, dtype=np.bool_)
         self.dirty_obs = np.empty(problem.n_obs // DIRTY_SHARE + 1, dtype=np.int64)
         self.n_dirty = 0
-        self.err_scr = np.empty(0)
         self.drift_steps = 0  # steps that left errors unevaluated
         self.unevaluated = 0  # moved observations they left
         self.references = 0
@@ -285,48 +284,70 @@ class _Joint:
             p.cam_ptr, p.cam_obs, p.pt_ptr, p.pt_obs, images, points, self.stamp, self.tag
         )  # fmt: skip
 
-    def _screened_step(self, t, X, err, f_old, images, points, moved):
+    def _screened(self, t, X, err, f_old, images, points, cand, n_moved, after):
         """The step's line search over the moved observations within ``SCREEN`` of the
         max only, checked at its result against all of them.
 
         Where no other moved observation ends above the screened ones' max, the
         step is the exact line search's over all of them (the max over every
         observation is at least the screened max at every step length, and equals
-        it here).  Applies the step and updates ``err`` then; returns the new max
-        over the moved observations, or None (nothing changed) where the check
-        fails or the moved set is too small to be worth screening.
+        it here).
+
+        Parameters
+        ----------
+        cand : (c,) int64, the moved observations the screened ones are taken from:
+            all of them, or (drift path) all that can be near the max.
+        n_moved : int, the number of moved observations.
+        after : called after the step, returns the observations to evaluate there:
+            those that can end near the max (``cand`` itself where it holds them
+            all), or None where the drift reference cannot cover the step.
+
+        Returns
+        -------
+        ``(new max over the moved observations, the observations evaluated)`` with
+        the step applied and ``err`` updated there; None (nothing changed) where
+        the check fails or the screened set is empty or too large to be worth it;
+        False where ``after`` gave None (the step undone, ``err`` exact again).
         """
-        if moved.size < SCREEN_MIN or not np.isfinite(f_old):
-            return None
         p = self.p
-        pos = screen_positions(err, moved, f_old * (1.0 - SCREEN))
-        if pos.size == 0 or 2 * pos.size > moved.size:
+        pos = screen_positions(err, cand, f_old * (1.0 - SCREEN))
+        if pos.size == 0 or 2 * pos.size > n_moved:
             return None
+        screened = cand[pos]
         alpha, f_screen = joint_line_search(
-            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.dt, self.dX, moved[pos],
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.dt, self.dX, screened,
             self.norm, LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
         )  # fmt: skip
         if not alpha > 0.0 or not np.isfinite(f_screen):
             return None
         # apply_step clears the direction: kept with the variables, for a miss
-        t_old, X_old = t[images], X[points]
-        dt_old, dX_old = self.dt[images], self.dX[points]
+        saved = t[images], X[points], self.dt[images], self.dX[points], self.drift[images]
+        if self.ref_err is err:  # the drift path: the reference follows the images' paths
+            add_drift(self.drift, self.dt, alpha, images)
         apply_step(t, X, self.dt, self.dX, alpha, images, points)
-        if self.err_try.size < moved.size:
-            self.err_try = np.empty(moved.size)
-        new = self.err_try[: moved.size]
-        reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, moved, new)
-        f_new = float(new.max())
-        if not (np.isfinite(f_new) and f_new <= float(new[pos].max())):
-            t[images] = t_old  # another observation set the max: not the exact step
-            X[points] = X_old
-            self.dt[images] = dt_old
-            self.dX[points] = dX_old
+        changed = after()
+        if changed is not None:
+            if self.err_try.size < changed.size:
+                self.err_try = np.empty(changed.size)
+            new = self.err_try[: changed.size]
+            reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, changed, new)
+            if changed is cand:
+                new_s = new[pos]
+            else:
+                new_s = np.empty(screened.size)
+                reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, screened, new_s)
+            f_new = float(new.max())
+        if changed is None or not (np.isfinite(f_new) and f_new <= float(new_s.max())):
+            # another observation set the max (not the exact step), or not covered: undone
+            t[images], X[points], self.dt[images], self.dX[points], self.drift[images] = saved
+            if changed is None:
+                self.exact(t, X, err)
+                return False
             self.screen_misses += 1
             return None
-        scatter_values(err, moved, new)
+        scatter_values(err, changed, new)
         self.screened += 1
-        return f_new
+        return f_new, changed
 
     def _reference(self, t, X, err):
         """Build the drift reference at ``(t, X)``; ``err`` must be exact everywhere."""
@@ -371,16 +392,13 @@ class _Joint:
         return self._reference(t, X, err)
 
     def _drift_screened(self, t, X, err, f_old, images, points):
-        """:meth:`_screened_step` evaluating only the moved observations that a bound
-        cannot keep below ``self.theta``.
+        """:meth:`_screened` over the moved observations that a bound cannot keep below
+        ``self.theta``, before and after the step; returns as :meth:`_screened`.
 
-        Returns the new max over the moved observations and the evaluated ones,
-        ``None`` where the full line search must run (as :meth:`_screened_step`),
-        or ``False`` where the reference cannot cover the step (then it is
-        dropped and ``err`` is exact).  The step, the errors at or above the
-        threshold and every decision are those of :meth:`_screened_step`: the
-        moved observations it screens are those near the max, all of which this
-        evaluates, and none it leaves can end above the new max.
+        The step, the errors at or above the threshold and every decision are
+        those of the screened step over all moved observations: the ones it
+        screens are near the max, all of which this evaluates, and none it
+        leaves can end above the new max.
         """
         p = self.p
         n = mark_dirty(points, self.pt_dirty, p.pt_ptr, p.pt_obs, self.dirty_obs, self.n_dirty)
@@ -393,63 +411,26 @@ class _Joint:
         )  # fmt: skip
         if n_moved < SCREEN_MIN:
             return None
-
-        def unsafe():
-            return window_observations(
-                self.win_ptr, self.win_obs, self.err_ref, p.obs_point, self.pt_dirty, images, self.drift,
-                self.c_max, self.depth_min, self.kappa, self.f_ref, self.window_lo, self.theta,
-            )  # fmt: skip
-
-        win, ok = unsafe()
-        if not ok:
-            self.exact(t, X, err)
-            return False
         dirty = dirty_moved(
             self.dirty_obs, self.n_dirty, p.obs_image, p.obs_point, self.img_mark, self.pt_mark, self.tag, self.fixed
         )  # fmt: skip
-        cand = np.concatenate((win, dirty))
-        screened = cand[screen_positions(err, cand, f_old * (1.0 - SCREEN))]
-        if screened.size == 0 or 2 * screened.size > n_moved:
-            return None
-        alpha, f_screen = joint_line_search(
-            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.dt, self.dX, screened,
-            self.norm, LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
-        )  # fmt: skip
-        if not alpha > 0.0 or not np.isfinite(f_screen):
-            return None
-        t_old, X_old = t[images], X[points]
-        dt_old, dX_old = self.dt[images], self.dX[points]
-        drift_old = self.drift[images]
-        add_drift(self.drift, self.dt, alpha, images)
-        apply_step(t, X, self.dt, self.dX, alpha, images, points)
-        win, ok = unsafe()
-        changed = np.concatenate((win, dirty))
-        if ok:
-            if self.err_try.size < changed.size:
-                self.err_try = np.empty(changed.size)
-            new = self.err_try[: changed.size]
-            reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, changed, new)
-            if self.err_scr.size < screened.size:
-                self.err_scr = np.empty(screened.size)
-            new_s = self.err_scr[: screened.size]
-            reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, screened, new_s)
-            f_new = float(new.max())
-        if not ok or not (np.isfinite(f_new) and f_new <= float(new_s.max())):
-            t[images] = t_old  # not the exact step (or not covered): undone
-            X[points] = X_old
-            self.dt[images] = dt_old
-            self.dX[points] = dX_old
-            self.drift[images] = drift_old
-            if not ok:
-                self.exact(t, X, err)
-                return False
-            self.screen_misses += 1
-            return None
-        scatter_values(err, changed, new)
-        self.screened += 1
-        self.drift_steps += 1
-        self.unevaluated += n_moved - changed.size
-        return f_new, changed
+
+        def unsafe():
+            win, ok = window_observations(
+                self.win_ptr, self.win_obs, self.err_ref, p.obs_point, self.pt_dirty, images, self.drift,
+                self.c_max, self.depth_min, self.kappa, self.f_ref, self.window_lo, self.theta,
+            )  # fmt: skip
+            return np.concatenate((win, dirty)) if ok else None
+
+        cand = unsafe()
+        if cand is None:
+            self.exact(t, X, err)
+            return False
+        out = self._screened(t, X, err, f_old, images, points, cand, n_moved, unsafe)
+        if out:
+            self.drift_steps += 1
+            self.unevaluated += n_moved - out[1].size
+        return out
 
     def step(self, t, X, err, eps, tol):
         """One joint step in place unless certified; returns (min-norm residual, moved?).
@@ -488,8 +469,10 @@ class _Joint:
                 f_new, changed = out
         if not lazy:
             moved = self._moved(images, points)
-            f_new = self._screened_step(t, X, err, f_old, images, points, moved)
-            changed = moved
+            if moved.size >= SCREEN_MIN and np.isfinite(f_old):
+                out = self._screened(t, X, err, f_old, images, points, moved, moved.size, lambda: moved)
+                if out is not None:
+                    f_new, changed = out
         if f_new is None:  # the line search over every moved observation
             if moved is None:
                 moved = self._moved(images, points)
