@@ -185,19 +185,21 @@ def _assert_same(plain, drift):
 
 
 @pytest.mark.parametrize(
-    "settings",
+    "norm, settings",
     [
-        {},
+        ("2", {}),
+        ("1", {}),
+        ("inf", {}),
         # windows so narrow and a dirty buffer so small that references are rebuilt
         # and dropped mid-phase
-        {"DRIFT_WINDOW": 0.08, "DIRTY_SHARE": 40},
+        ("2", {"DRIFT_WINDOW": 0.08, "DIRTY_SHARE": 40}),
     ],
 )
-def test_a_solve_with_unevaluated_errors_is_the_same_bit_for_bit(monkeypatch, sacre, settings):
+def test_a_solve_with_unevaluated_errors_is_the_same_bit_for_bit(monkeypatch, sacre, norm, settings):
     p = sacre[0]
     t0, X0 = initial_solution(p)
     monkeypatch.setattr(solver, "SCREEN_MIN", 0)  # screened steps on a small model
-    plain, drift, joint = _solve_both(monkeypatch, p, t0, X0, SolverOptions(), **settings)
+    plain, drift, joint = _solve_both(monkeypatch, p, t0, X0, SolverOptions(norm=norm), **settings)
     _assert_same(plain, drift)
     assert plain.certified and plain.joint_steps > 50
     assert joint.drift_steps > 0.5 * joint.screened and joint.unevaluated > 0
