@@ -21,6 +21,7 @@ import numba
 import numpy as np
 
 from .global_step import lawson_steps
+from .kernels import joint as joint_kernels
 from .kernels.band import pool_band, pool_update, screen_positions
 from .kernels.drift import (
     add_drift,
@@ -202,6 +203,7 @@ class _Joint:
         self.drift_steps = 0  # steps that left errors unevaluated
         self.unevaluated = 0  # moved observations they left
         self.references = 0
+        self.loose = False  # the last min-norm point came from a loose solve
 
     def band(self, err, eps):
         """``(f, obs)``: the max error and the sorted observations with ``err >= f (1 - eps)``,
@@ -264,6 +266,9 @@ class _Joint:
         weights, mnorm = joint_min_norm(
             obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol
         )
+        # the loose solve can have answered only on joint_min_norm's NNLS path (a
+        # smaller band takes Wolfe's, which cg_tol does not change)
+        self.loose = cg_tol > CG_TOL and obs.size >= joint_kernels.NNLS_MIN
         order = np.argsort(obs, kind="stable")
         self.last_obs = obs[order]
         self.last_weights = weights[order]
@@ -441,7 +446,7 @@ class _Joint:
         one where that does not descend.
         """
         mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP)
-        if not moved and mnorm > tol:
+        if not moved and mnorm > tol and self.loose:
             mnorm, moved = self._step(t, X, err, eps, tol, CG_TOL)
         return mnorm, moved
 
