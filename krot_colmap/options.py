@@ -35,6 +35,11 @@ class SolverOptions:
         tolerance of ``inexact`` times the previous sweep's relative decrease
         of the max error (between 1e-7 and 1e-2): loose while the sweeps make
         large progress, exact at the end; 0 for exact solves throughout.
+    intersect_window : a sweep re-triangulates only the points with an error
+        within this fraction of the max (their errors are the ones that can
+        bound it; on Lund (L)-shaped scenes about a tenth of the points at 0.1);
+        the others are re-triangulated once after the last sweep.  1 for every
+        point in every sweep.
     extrapolate : after every sweep, an exact line search along the sweep's
         change of all variables (accelerates the creep of block coordinate
         descent).
@@ -60,6 +65,7 @@ class SolverOptions:
     band_pieces: int = 600
     max_active: int = 4000
     inexact: float = 0.1
+    intersect_window: float = 0.1
     extrapolate: bool = True
     global_steps: int = 8
     global_gain: float = 0.02

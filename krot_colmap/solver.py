@@ -59,7 +59,7 @@ from .kernels.residuals import (
     reprojection_errors_of,
     scatter_values,
 )
-from .kernels.subproblems import intersect_points, resect_translations
+from .kernels.subproblems import intersect_points, points_near, resect_translations
 from .options import SolverOptions
 from .problem import Problem
 
@@ -142,6 +142,14 @@ def _normalise_scale(problem: Problem, t: np.ndarray, X: np.ndarray) -> None:
     if np.isfinite(mean) and mean > 0:
         t /= mean
         X /= mean
+
+
+def _near_max(p: Problem, err, f: float, window: float, near: bool, all_points):
+    """The points with an error within ``window`` of the max ``f`` (``near``), or the
+    rest: all points, or none, where the window is 1 or more or ``f`` is not finite."""
+    if window >= 1.0 or not np.isfinite(f) or f <= 0.0:
+        return all_points if near else all_points[:0]
+    return points_near(err, p.pt_ptr, p.pt_obs, f * (1.0 - window), near)
 
 
 def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
@@ -549,21 +557,24 @@ def solve(
     result = SolveResult(t=t, X=X, errors=err, history=start_history, global_steps=n_global)
     decrease = 1.0  # relative decrease of the max error in the last sweep
     all_obs = np.arange(p.n_obs, dtype=np.int64)
+    all_points = np.arange(p.n_points, dtype=np.int64)
     for sweep in range(1, opts.max_sweeps + 1):
         # inexact sub-problems while the sweeps still make large progress
         eps_min = min(max(FDM_EPS_MIN, opts.inexact * decrease), FDM_EPS_START)
         fdm_args = (FDM_EPS_START, eps_min, FDM_TOL_CENTER, FDM_MAX_ITER)
         t_prev = t.copy()
         X_prev = X.copy()
+        joint.exact(t, X, err)  # the errors the window is taken from
+        points = _near_max(p, err, f, opts.intersect_window, True, all_points)
         intersect_points(
-            p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, norm,
+            p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, points, norm,
             *fdm_args, f_pts, it_pts, numba.get_num_threads(),
         )  # fmt: skip
         resect_translations(
             p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, -1, norm,
             *fdm_args, f_cam, it_cam, numba.get_num_threads(),
         )  # fmt: skip
-        result.fdm_steps += int(it_pts.sum() + it_cam.sum())
+        result.fdm_steps += int(it_pts[points].sum() + it_cam.sum())
         if opts.extrapolate:
             _extrapolate(p, t, X, t - t_prev, X - X_prev, norm, all_obs)
         _normalise_scale(p, t, X)
@@ -598,6 +609,19 @@ def solve(
             result.time_limited = True
             break
     joint.exact(t, X, err)  # the errors a joint step left unevaluated
+    f = float(err.max()) if err.size else 0.0
+    rest = _near_max(p, err, f, opts.intersect_window, False, all_points)
+    if rest.size:
+        # the points the window left: each at its own optimum for the final
+        # translations, as in a full sweep; their errors stay below the window
+        # (the max, the band and the certificate do not change)
+        intersect_points(
+            p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, rest, norm,
+            FDM_EPS_START, FDM_EPS_MIN, FDM_TOL_CENTER, FDM_MAX_ITER, f_pts, it_pts,
+            numba.get_num_threads(),
+        )  # fmt: skip
+        result.fdm_steps += int(it_pts[rest].sum())
+        err = residuals(p, t, X, opts.norm)
     mnorm = joint.min_norm(t, X, err, opts.cert_eps)[3]
     result.errors = err
     result.stationarity = float(mnorm)

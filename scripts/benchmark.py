@@ -200,8 +200,11 @@ def pure_sweep_s(problem, t, X, threads, n=3):
     from krot_colmap.solver import solve
 
     _set_threads(threads)
-    # stall_rel = -1: a sweep never counts as a stall, so no joint steps
-    opts = SolverOptions(norm="2", max_sweeps=1, threads=threads, global_steps=0, stall_rel=-1.0)
+    # stall_rel = -1: a sweep never counts as a stall, so no joint steps; a window
+    # of 1: every point is re-triangulated (the cost of a full sweep)
+    opts = SolverOptions(
+        norm="2", max_sweeps=1, threads=threads, global_steps=0, stall_rel=-1.0, intersect_window=1.0
+    )
     times = []
     for _ in range(n):
         tic = time.perf_counter()
@@ -287,11 +290,12 @@ def bench_kernel(model_path: Path, args):
     _set_threads(1)
     f_out = np.empty(p.n_points)
     it_out = np.empty(p.n_points, dtype=np.int64)
+    every = np.arange(p.n_points, dtype=np.int64)
 
     def run_all():
         X = X0.copy()
         tic = time.perf_counter()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, 2, *fdm, f_out, it_out, 1)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, every, 2, *fdm, f_out, it_out, 1)
         return time.perf_counter() - tic, X
 
     run_all()  # load from cache / compile
@@ -306,10 +310,12 @@ def bench_kernel(model_path: Path, args):
     X1 = np.empty((1, 3))
     f1 = np.empty(1)
     i1 = np.empty(1, dtype=np.int64)
+    none = np.empty(0, dtype=np.int64)
+    first = np.zeros(1, dtype=np.int64)
     empty = []
     for _ in range(2000):
         tic = time.perf_counter_ns()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, e_ptr, p.pt_obs, t, X1, 2, *fdm, f1, i1, 1)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, e_ptr, p.pt_obs, t, X1, none, 2, *fdm, f1, i1, 1)
         empty.append(time.perf_counter_ns() - tic)
     overhead_ns = float(np.median(empty))
     per = np.empty(n_pts)
@@ -320,7 +326,7 @@ def bench_kernel(model_path: Path, args):
         obs = p.pt_obs[lo:hi]
         X1[0] = X0[k]
         tic = time.perf_counter_ns()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, ptr1, obs, t, X1, 2, *fdm, f1, i1, 1)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, ptr1, obs, t, X1, first, 2, *fdm, f1, i1, 1)
         per[k] = time.perf_counter_ns() - tic
     per_us = np.maximum(per - overhead_ns, 0.0) / 1000.0
     _set_threads(_threads_all())
@@ -401,11 +407,12 @@ def sweep_profile(problem, t0, X0, n_sweeps=3):
     i_p = np.empty(p.n_points, dtype=np.int64)
     f_c = np.empty(p.n_images)
     i_c = np.empty(p.n_images, dtype=np.int64)
+    every = np.arange(p.n_points, dtype=np.int64)
     parts = {"intersect": [], "resect": [], "normalise": [], "residuals": []}
     iters = {"point_mean": [], "point_max": [], "camera_mean": [], "camera_max": []}
     for _ in range(n_sweeps):
         a = time.perf_counter()
-        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, 2, *fdm, f_p, i_p, n_threads)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, every, 2, *fdm, f_p, i_p, n_threads)
         b = time.perf_counter()
         resect_translations(p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, 0, 2, *fdm, f_c, i_c, n_threads)
         c = time.perf_counter()

@@ -38,6 +38,7 @@ __all__ = [
     "feasible",
     "minimax_optimum",
     "certify_lower_bound",
+    "certify_within",
     "problem_from_reconstruction",
 ]
 
@@ -395,6 +396,31 @@ def certify_lower_bound(R, focal, uv_norm, obs_image, obs_point, gamma, norm=2, 
     """
     ok, _, _ = feasible(R, focal, uv_norm, obs_image, obs_point, gamma, norm, **kwargs)
     return not ok
+
+
+def certify_within(R, focal, uv_norm, obs_image, obs_point, value, rel, norm=2, **kwargs):
+    """True when ``value`` is certified to lie within ``rel`` of the minimax optimum.
+
+    That is, the solver proves some level ``>= value * (1 - rel)`` infeasible.
+    Clarabel can be inconclusive ("almost" statuses) at one level and settle at
+    another a hair away, so the levels ``value * (1 - rel)``, ``value * (1 - 0.8 rel)``
+    and ``value * (1 - 0.6 rel)`` are tried in turn: each proves the claim, the
+    first conclusive one decides (a feasible level answers False).
+
+    Raises
+    ------
+    ReferenceSolverError
+        If the solver is inconclusive at all three levels.
+    """
+    errors = []
+    for share in (1.0, 0.8, 0.6):
+        try:
+            return certify_lower_bound(
+                R, focal, uv_norm, obs_image, obs_point, value * (1.0 - share * rel), norm, **kwargs
+            )  # fmt: skip
+        except ReferenceSolverError as exc:
+            errors.append(str(exc))
+    raise ReferenceSolverError("; ".join(errors))
 
 
 def minimax_optimum(

@@ -34,7 +34,7 @@ def _assert_within_0p1_percent(p, result, norm):
     assert np.isfinite(final)
     assert result.certified, f"not certified: stationarity {result.stationarity}"
     # the reference proves no solution reaches 0.999 * final: final is within 0.1 % of the optimum
-    assert reference.certify_lower_bound(*_args(p), final * (1 - 1e-3), REF_NORM[norm])
+    assert reference.certify_within(*_args(p), final, 1e-3, REF_NORM[norm])
     return final
 
 

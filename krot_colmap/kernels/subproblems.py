@@ -1,8 +1,9 @@
 """One resection-intersection half-sweep, the independent sub-problems in parallel.
 
-``intersect_points`` re-solves every point's minimax triangulation with the
-translations fixed, ``resect_translations`` every image's translation with the
-points fixed.  Sub-problems are independent, so a ``prange`` loop runs them on
+``intersect_points`` re-solves the given points' minimax triangulations with
+the translations fixed (every point, or those near the max: ``points_near``),
+``resect_translations`` every image's translation with the points fixed.
+Sub-problems are independent, so a ``prange`` loop runs them on
 all threads; each writes only its own row of the output, so the result does not
 depend on the thread count.
 """
@@ -86,10 +87,10 @@ def _fill_camera_problem(R, focal, uv, obs_point, X, j, obs, A, b, c, d):
 
 @pjit
 def intersect_points(
-    R, focal, uv, obs_image, pt_ptr, pt_obs, t, X, norm,
+    R, focal, uv, obs_image, pt_ptr, pt_obs, t, X, points, norm,
     eps_start, eps_min, tol_center, max_iter, f_out, iters_out, n_threads,
 ):  # fmt: skip
-    """Minimax triangulation of every point, translations fixed (Int_k).
+    """Minimax triangulation of the given points, translations fixed (Int_k).
 
     Parameters
     ----------
@@ -97,18 +98,22 @@ def intersect_points(
     obs_image : (n_obs,) int64.
     pt_ptr : (n_points + 1,) int64, pt_obs : (n_obs,) int64: observations of
         point ``k`` are ``pt_obs[pt_ptr[k]:pt_ptr[k + 1]]``.
-    t : (n_images, 3) fixed.  X : (n_points, 3) start, written in place.
+    t : (n_images, 3) fixed.  X : (n_points, 3) start, written in place at
+        ``points`` only.
+    points : (m,) int64, the points to solve, each at most once (all of them:
+        ``np.arange(n_points)``; :func:`points_near` for those near the max).
     norm : int.  eps_start, eps_min, tol_center, max_iter : FDM settings.
-    f_out : (n_points,) float64 written: each point's max residual.
-    iters_out : (n_points,) int64 written: FDM steps per point.
+    f_out : (n_points,) float64, written at ``points``: each point's max residual.
+    iters_out : (n_points,) int64, written at ``points``: FDM steps per point.
     n_threads : int, the threads to share the points (``numba.get_num_threads()``;
         asking for it inside a kernel would keep numba from caching the kernel).
     """
-    n_points = pt_ptr.shape[0] - 1
-    n_blocks, n_chunks = point_blocks(n_points, n_threads)
+    m = points.shape[0]
+    n_blocks, n_chunks = point_blocks(m, n_threads)
     for ch in prange(n_chunks):
         for blk in range(ch, n_blocks, n_chunks):
-            for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
+            for q in range(blk * POINT_BLOCK, min(m, (blk + 1) * POINT_BLOCK)):
+                k = points[q]
                 lo = pt_ptr[k]
                 n = pt_ptr[k + 1] - lo
                 A = np.empty((n, 2, 3))
@@ -125,6 +130,43 @@ def intersect_points(
                     X[k, 2] = x[2]
                 f_out[k] = f
                 iters_out[k] = it
+
+
+@jit
+def points_near(err, pt_ptr, pt_obs, lo, near):
+    """The points with an error at or above ``lo`` (or not finite), and the others.
+
+    Parameters
+    ----------
+    err : (n_obs,) float64 errors.
+    pt_ptr, pt_obs : CSR by point, as in :func:`intersect_points`.
+    lo : float threshold.
+    near : bool, which of the two sets to return.
+
+    Returns
+    -------
+    (m,) int64 ascending point indices: where ``near``, those with some
+    ``err >= lo`` or NaN among their observations; else the rest.
+    """
+    n_points = pt_ptr.shape[0] - 1
+    keep = np.zeros(n_points, dtype=np.bool_)
+    m = 0
+    for k in range(n_points):
+        hit = False
+        for r in range(pt_ptr[k], pt_ptr[k + 1]):
+            if not err[pt_obs[r]] < lo:
+                hit = True
+                break
+        if hit == near:
+            keep[k] = True
+            m += 1
+    out = np.empty(m, dtype=np.int64)
+    m = 0
+    for k in range(n_points):
+        if keep[k]:
+            out[m] = k
+            m += 1
+    return out
 
 
 @pjit

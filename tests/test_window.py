@@ -1,0 +1,113 @@
+"""The sweeps' window: only the points near the max are re-triangulated.
+
+``intersect_points`` on a subset against the full call, ``points_near`` against
+numpy, and the solve with the window against the convex reference and, point
+by point, against the slow minimax triangulation of :mod:`naive`.
+"""
+
+from __future__ import annotations
+
+import naive
+import numpy as np
+import pytest
+import reference
+from conftest import SAMPLES
+
+from krot_colmap.colmap_io import extract, read_model
+from krot_colmap.init import initial_solution
+from krot_colmap.kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
+from krot_colmap.kernels.subproblems import _fill_point_problem, intersect_points, points_near
+from krot_colmap.options import SolverOptions
+from krot_colmap.solver import residuals, solve
+
+FDM = (FDM_EPS_START, FDM_EPS_MIN, FDM_TOL_CENTER, FDM_MAX_ITER)
+
+
+@pytest.fixture(scope="module")
+def sacre_coeur():
+    p = extract(read_model(SAMPLES / "sacre-coeur")).problem
+    t0, X0 = initial_solution(p)
+    return p, t0, X0
+
+
+def _intersect(p, t, X, points, threads):
+    f = np.full(p.n_points, -1.0)
+    it = np.full(p.n_points, -1, dtype=np.int64)
+    intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, points, 2, *FDM, f, it, threads)
+    return f, it
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_intersect_points_on_a_subset_is_the_full_solve_there(sacre_coeur, threads):
+    p, t0, X0 = sacre_coeur
+    X_all = X0.copy()
+    f_all, it_all = _intersect(p, t0, X_all, np.arange(p.n_points, dtype=np.int64), 1)
+    sub = np.random.default_rng(0).choice(p.n_points, p.n_points // 3, replace=False)
+    sub = np.sort(sub).astype(np.int64)
+    X_sub = X0.copy()
+    f_sub, it_sub = _intersect(p, t0, X_sub, sub, threads)
+    # the same positions bit for bit at the subset, nothing written elsewhere
+    np.testing.assert_array_equal(X_sub[sub], X_all[sub])
+    np.testing.assert_array_equal(f_sub[sub], f_all[sub])
+    np.testing.assert_array_equal(it_sub[sub], it_all[sub])
+    rest = np.setdiff1d(np.arange(p.n_points), sub)
+    np.testing.assert_array_equal(X_sub[rest], X0[rest])
+    assert np.all(f_sub[rest] == -1.0) and np.all(it_sub[rest] == -1)
+    # the value the kernel gives each point is its max residual there (up to rounding)
+    err = residuals(p, t0, X_sub, "2")
+    per_point = np.maximum.reduceat(err[p.pt_obs], p.pt_ptr[:-1])
+    np.testing.assert_allclose(f_sub[sub], per_point[sub], rtol=1e-10)
+
+
+def test_points_near_matches_numpy():
+    rng = np.random.default_rng(1)
+    n_points = 500
+    lengths = rng.integers(1, 9, n_points)
+    ptr = np.zeros(n_points + 1, dtype=np.int64)
+    np.cumsum(lengths, out=ptr[1:])
+    pt_obs = rng.permutation(ptr[-1]).astype(np.int64)
+    err = rng.uniform(0.0, 2.0, ptr[-1])
+    err[rng.choice(err.size, 5, replace=False)] = np.nan
+    err[rng.choice(err.size, 3, replace=False)] = np.inf
+    for lo in (0.5, 1.8, 1.99, 3.0):
+        hit = np.array([np.any(~(err[pt_obs[ptr[k] : ptr[k + 1]]] < lo)) for k in range(n_points)])
+        near = points_near(err, ptr, pt_obs, lo, True)
+        rest = points_near(err, ptr, pt_obs, lo, False)
+        np.testing.assert_array_equal(near, np.flatnonzero(hit))
+        np.testing.assert_array_equal(rest, np.flatnonzero(~hit))
+        assert near.dtype == np.int64 and rest.dtype == np.int64
+
+
+def test_points_outside_the_window_end_at_their_own_minimax(sacre_coeur):
+    """The points the window left out of the last sweeps are re-triangulated at the end:
+    each is at its own minimax for the final translations (the slow reference)."""
+    p, t0, X0 = sacre_coeur
+    res = solve(p, t0, X0, SolverOptions(intersect_window=0.1))
+    assert res.certified
+    err = res.errors
+    f = float(err.max())
+    rest = points_near(err, p.pt_ptr, p.pt_obs, 0.9 * f, False)
+    assert 0 < rest.size < p.n_points
+    per_point = np.maximum.reduceat(err[p.pt_obs], p.pt_ptr[:-1])
+    for k in np.random.default_rng(2).choice(rest, 25, replace=False):
+        obs = p.pt_obs[p.pt_ptr[k] : p.pt_ptr[k + 1]]
+        n = obs.size
+        A, b, c, d = np.empty((n, 2, 3)), np.empty((n, 2)), np.empty((n, 3)), np.empty(n)
+        _fill_point_problem(p.R, p.focal, p.uv, p.obs_image, res.t, obs, A, b, c, d)
+        f_ref, _, lower = naive.subproblem_min(A, b, c, d, 2, res.X[k].copy())
+        assert per_point[k] <= f_ref * (1.0 + 1e-4), (k, per_point[k], f_ref)
+        assert per_point[k] >= lower * (1.0 - 1e-6), (k, per_point[k], lower)
+
+
+def test_with_and_without_the_window_the_same_certified_optimum(sacre_coeur):
+    p, t0, X0 = sacre_coeur
+    finals = []
+    for window in (1.0, 0.1):
+        res = solve(p, t0, X0, SolverOptions(intersect_window=window))
+        assert res.certified, (window, res.stationarity)
+        finals.append(float(res.errors.max()))
+        np.testing.assert_array_equal(res.errors, residuals(p, res.t, res.X, "2"))
+    assert finals[1] == pytest.approx(finals[0], rel=1e-3)
+    # the reference: both are within 0.1 % of the optimum
+    args = (p.R, p.focal, p.uv, p.obs_image, p.obs_point)
+    assert reference.certify_within(*args, max(finals), 1e-3, 2)
