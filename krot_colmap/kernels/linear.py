@@ -74,16 +74,20 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     Hkk_inv = np.empty((n_points, 3, 3))
     sk_all = np.empty((n_points, 3))
     hs_all = np.empty((n_points, 3))
-    # per observation, in pt_obs order: diag(a_x, a_y) J (6 entries) and (x, y)
+    # per observation, in pt_obs order: diag(a_x, a_y) J (6 entries) and (x, y),
+    # and the position of its image among the free ones (-1 for the fixed one)
     rows = np.empty((pt_obs.shape[0], 8))
+    col = np.empty(pt_obs.shape[0], dtype=np.int64)
     n_blocks, n_chunks = point_blocks(n_points, n_slots)
     for ch in prange(n_chunks):
         for blk in range(ch, n_blocks, n_chunks):
             for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
                 _point_pass(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, k, rows, Hkk_inv, sk_all, hs_all)
+                for e in range(pt_ptr[k], pt_ptr[k + 1]):
+                    col[e] = cam_index[obs_image[pt_obs[e]]]
     n_slots = max(min(n_slots, n_free), 1)
     for slot in prange(n_slots):
-        _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
+        _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
                     rows, Hkk_inv, hs_all, S, rhs)  # fmt: skip
     for r in prange(m):  # S is symmetric: the upper blocks were summed, copy them down
         for c in range((r // 3) * 3):
@@ -163,9 +167,10 @@ def _inv3_sym(m00, m01, m02, m11, m12, m22, out):
 
 
 @jit
-def _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n_slots,
+def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
                 rows, Hkk_inv, hs_all, S, rhs):  # fmt: skip
-    """The rows of :func:`schur_system` owned by ``slot`` (free images ``c % n_slots == slot``)."""
+    """The rows of :func:`schur_system` owned by ``slot`` (free images ``c % n_slots == slot``);
+    ``col`` (n_obs,) is ``cam_index`` of each observation's image, in ``pt_obs`` order."""
     n_points = pt_ptr.shape[0] - 1
     # camera diagonal blocks and their part of s
     BtB = np.empty((3, 3))
@@ -185,7 +190,7 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n
         hs1 = hs_all[k, 1]
         hs2 = hs_all[k, 2]
         for e1 in range(pt_ptr[k], pt_ptr[k + 1]):
-            c1 = cam_index[obs_image[pt_obs[e1]]]
+            c1 = col[e1]
             if c1 < 0 or c1 % n_slots != slot:
                 continue
             x1 = rows[e1, 6]
@@ -204,7 +209,7 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, slot, n
             m11 = rows[e1, 3] * H[0, 1] + rows[e1, 4] * H[1, 1] + rows[e1, 5] * H[2, 1]
             m12 = rows[e1, 3] * H[0, 2] + rows[e1, 4] * H[1, 2] + rows[e1, 5] * H[2, 2]
             for e2 in range(pt_ptr[k], pt_ptr[k + 1]):
-                c2 = cam_index[obs_image[pt_obs[e2]]]
+                c2 = col[e2]
                 if c2 < c1:  # the fixed image (-1), or the lower triangle: mirrored below
                     continue
                 # 2x2 core K = M J2'^T, then the block B1^T K B2
