@@ -35,11 +35,13 @@ class SolverOptions:
         tolerance of ``inexact`` times the previous sweep's relative decrease
         of the max error (between 1e-7 and 1e-2): loose while the sweeps make
         large progress, exact at the end; 0 for exact solves throughout.
-    intersect_window : a sweep re-triangulates only the points with an error
-        within this fraction of the max (their errors are the ones that can
-        bound it; on Lund (L)-shaped scenes about a tenth of the points at 0.1);
-        the others are re-triangulated once after the last sweep.  1 for every
-        point in every sweep.
+    sweep_window : a sweep re-solves only near the max: it re-triangulates the
+        points with an error within this fraction of the max (the errors that
+        can bound it; on Lund (L)-shaped scenes about a tenth of the points at
+        0.1), and resects each image over its observations within it, kept
+        where the others stay below the max it reaches (else over all of
+        them).  The points it leaves are re-triangulated once after the last
+        sweep.  1 for every point and observation in every sweep.
     extrapolate : after every sweep, an exact line search along the sweep's
         change of all variables (accelerates the creep of block coordinate
         descent).
@@ -51,7 +53,8 @@ class SolverOptions:
     threads : numba threads, 0 for all cores.
     time_limit_s : stop after the sweep or joint step during which this many
         seconds of the solve have passed, with the solution reached so far (not
-        certified unless it already was); 0 for no limit.
+        certified unless it already was; the points outside the window are then
+        re-triangulated once, as after any last sweep); 0 for no limit.
     """
 
     norm: str = "2"
@@ -65,7 +68,7 @@ class SolverOptions:
     band_pieces: int = 600
     max_active: int = 4000
     inexact: float = 0.1
-    intersect_window: float = 0.1
+    sweep_window: float = 0.1
     extrapolate: bool = True
     global_steps: int = 8
     global_gain: float = 0.02

@@ -152,6 +152,15 @@ def _near_max(p: Problem, err, f: float, window: float, near: bool, all_points):
     return points_near(err, p.pt_ptr, p.pt_obs, f * (1.0 - window), near)
 
 
+def _window_floor(err: np.ndarray, window: float) -> float:
+    """The lowest error within ``window`` of the max of ``err``; ``-inf`` (every error)
+    where the window is 1 or more or the max is not finite."""
+    f = float(err.max()) if err.size else 0.0
+    if window >= 1.0 or not np.isfinite(f) or f <= 0.0:
+        return -np.inf
+    return f * (1.0 - window)
+
+
 def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
     """Exact line search along the last sweep's change, in place.
 
@@ -565,14 +574,17 @@ def solve(
         t_prev = t.copy()
         X_prev = X.copy()
         joint.exact(t, X, err)  # the errors the window is taken from
-        points = _near_max(p, err, f, opts.intersect_window, True, all_points)
+        points = _near_max(p, err, f, opts.sweep_window, True, all_points)
         intersect_points(
             p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, points, norm,
             *fdm_args, f_pts, it_pts, numba.get_num_threads(),
         )  # fmt: skip
+        # each image over its observations within the window of the max (checked over all)
+        err_mid = residuals(p, t, X, opts.norm)
         resect_translations(
             p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, -1, norm,
-            *fdm_args, f_cam, it_cam, numba.get_num_threads(),
+            *fdm_args, err_mid, _window_floor(err_mid, opts.sweep_window), f_cam, it_cam,
+            numba.get_num_threads(),
         )  # fmt: skip
         result.fdm_steps += int(it_pts[points].sum() + it_cam.sum())
         if opts.extrapolate:
@@ -610,7 +622,7 @@ def solve(
             break
     joint.exact(t, X, err)  # the errors a joint step left unevaluated
     f = float(err.max()) if err.size else 0.0
-    rest = _near_max(p, err, f, opts.intersect_window, False, all_points)
+    rest = _near_max(p, err, f, opts.sweep_window, False, all_points)
     if rest.size:
         # the points the window left: each at its own optimum for the final
         # translations, as in a full sweep; their errors stay below the window

@@ -203,7 +203,7 @@ def pure_sweep_s(problem, t, X, threads, n=3):
     # stall_rel = -1: a sweep never counts as a stall, so no joint steps; a window
     # of 1: every point is re-triangulated (the cost of a full sweep)
     opts = SolverOptions(
-        norm="2", max_sweeps=1, threads=threads, global_steps=0, stall_rel=-1.0, intersect_window=1.0
+        norm="2", max_sweeps=1, threads=threads, global_steps=0, stall_rel=-1.0, sweep_window=1.0
     )
     times = []
     for _ in range(n):
@@ -407,14 +407,17 @@ def sweep_profile(problem, t0, X0, n_sweeps=3):
     i_p = np.empty(p.n_points, dtype=np.int64)
     f_c = np.empty(p.n_images)
     i_c = np.empty(p.n_images, dtype=np.int64)
-    every = np.arange(p.n_points, dtype=np.int64)
+    every = np.arange(p.n_points, dtype=np.int64)  # a full sweep: every point and observation
+    no_err = np.zeros(p.n_obs)
     parts = {"intersect": [], "resect": [], "normalise": [], "residuals": []}
     iters = {"point_mean": [], "point_max": [], "camera_mean": [], "camera_max": []}
     for _ in range(n_sweeps):
         a = time.perf_counter()
         intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X, every, 2, *fdm, f_p, i_p, n_threads)
         b = time.perf_counter()
-        resect_translations(p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, 0, 2, *fdm, f_c, i_c, n_threads)
+        resect_translations(
+            p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, 0, 2, *fdm, no_err, -np.inf, f_c, i_c, n_threads
+        )  # fmt: skip
         c = time.perf_counter()
         _normalise_scale(p, t, X)
         d = time.perf_counter()
@@ -1095,8 +1098,8 @@ def to_markdown(res, rows):
             tot = pf["sweep_total"]
             lines += [
                 "",
-                f"### Where a sweep spends its time (Tower from paper_init, {pf['threads']} threads, median of "
-                f"{pf['sweeps_profiled']} sweeps)",
+                f"### Where a full sweep spends its time (Tower from paper_init, {pf['threads']} threads, median of "
+                f"{pf['sweeps_profiled']} sweeps over every point and observation, no window)",
                 "",
                 _md_table(
                     ["part", "seconds", "share"],

@@ -1,8 +1,9 @@
-"""The sweeps' window: only the points near the max are re-triangulated.
+"""The sweeps' window: only the points and observations near the max are re-solved.
 
 ``intersect_points`` on a subset against the full call, ``points_near`` against
-numpy, and the solve with the window against the convex reference and, point
-by point, against the slow minimax triangulation of :mod:`naive`.
+numpy, the resection over the observations near the max against the slow
+minimax of :mod:`naive` image by image, and the solve with the window against
+the convex reference and, point by point, against the slow minimax triangulation.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ from conftest import SAMPLES
 from krot_colmap.colmap_io import extract, read_model
 from krot_colmap.init import initial_solution
 from krot_colmap.kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
-from krot_colmap.kernels.subproblems import _fill_point_problem, intersect_points, points_near
+from krot_colmap.kernels.subproblems import (
+    _fill_camera_problem,
+    _fill_point_problem,
+    intersect_points,
+    points_near,
+    resect_translations,
+)
 from krot_colmap.options import SolverOptions
 from krot_colmap.solver import residuals, solve
 
@@ -82,7 +89,7 @@ def test_points_outside_the_window_end_at_their_own_minimax(sacre_coeur):
     """The points the window left out of the last sweeps are re-triangulated at the end:
     each is at its own minimax for the final translations (the slow reference)."""
     p, t0, X0 = sacre_coeur
-    res = solve(p, t0, X0, SolverOptions(intersect_window=0.1))
+    res = solve(p, t0, X0, SolverOptions(sweep_window=0.1))
     assert res.certified
     err = res.errors
     f = float(err.max())
@@ -103,7 +110,7 @@ def test_with_and_without_the_window_the_same_certified_optimum(sacre_coeur):
     p, t0, X0 = sacre_coeur
     finals = []
     for window in (1.0, 0.1):
-        res = solve(p, t0, X0, SolverOptions(intersect_window=window))
+        res = solve(p, t0, X0, SolverOptions(sweep_window=window))
         assert res.certified, (window, res.stationarity)
         finals.append(float(res.errors.max()))
         np.testing.assert_array_equal(res.errors, residuals(p, res.t, res.X, "2"))
@@ -111,3 +118,46 @@ def test_with_and_without_the_window_the_same_certified_optimum(sacre_coeur):
     # the reference: both are within 0.1 % of the optimum
     args = (p.R, p.focal, p.uv, p.obs_image, p.obs_point)
     assert reference.certify_within(*args, max(finals), 1e-3, 2)
+
+
+def _camera_problem(p, t, X, j):
+    obs = p.cam_obs[p.cam_ptr[j] : p.cam_ptr[j + 1]]
+    n = obs.size
+    A, b, c, d = np.empty((n, 2, 3)), np.empty((n, 2)), np.empty((n, 3)), np.empty(n)
+    _fill_camera_problem(p.R, p.focal, p.uv, p.obs_point, X, j, obs, A, b, c, d)
+    return A, b, c, d
+
+
+@pytest.mark.parametrize("window", [None, 0.1, 0.02])
+def test_resection_over_the_observations_near_the_max_is_the_optimum_over_all(sacre_coeur, window):
+    """Each image resected over its observations within the window only is at its own
+    minimax over all of them (the slow reference); an image with none keeps its translation."""
+    p, t0, X0 = sacre_coeur
+    t, X = t0.copy(), X0.copy()
+    _intersect(p, t, X, np.arange(p.n_points, dtype=np.int64), 2)  # points at their own optimum
+    err = residuals(p, t, X, "2")
+    f = float(err.max())
+    lo = -np.inf if window is None else f * (1.0 - window)
+    t_new = t.copy()
+    f_cam = np.empty(p.n_images)
+    it_cam = np.empty(p.n_images, dtype=np.int64)
+    resect_translations(
+        p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t_new, -1, 2, *FDM, err, lo, f_cam, it_cam, 2
+    )  # fmt: skip
+    err_new = residuals(p, t_new, X, "2")
+    assert err_new.max() <= f * (1.0 + 1e-12)  # the max never rises
+    cam_max = np.maximum.reduceat(err_new[p.cam_obs], p.cam_ptr[:-1])
+    np.testing.assert_allclose(f_cam, cam_max, rtol=1e-10)
+    solved = 0
+    for j in range(p.n_images):
+        obs = p.cam_obs[p.cam_ptr[j] : p.cam_ptr[j + 1]]
+        if not np.any(~(err[obs] < lo)):
+            np.testing.assert_array_equal(t_new[j], t[j])  # nothing near the max: kept
+            assert it_cam[j] == 0
+            continue
+        A, b, c, d = _camera_problem(p, t, X, j)
+        f_ref, _, lower = naive.subproblem_min(A, b, c, d, 2, t[j].copy())
+        assert cam_max[j] <= f_ref * (1.0 + 1e-4), (j, cam_max[j], f_ref)
+        assert cam_max[j] >= lower * (1.0 - 1e-6), (j, cam_max[j], lower)
+        solved += 1
+    assert solved >= 1

@@ -14,7 +14,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import POINT_BLOCK, jit, pjit, point_blocks
-from .fdm import fdm_solve, linear_start
+from .fdm import _max_residual, fdm_solve, linear_start
 
 
 @jit
@@ -172,9 +172,15 @@ def points_near(err, pt_ptr, pt_obs, lo, near):
 @pjit
 def resect_translations(
     R, focal, uv, obs_point, cam_ptr, cam_obs, X, t, fixed_image, norm,
-    eps_start, eps_min, tol_center, max_iter, f_out, iters_out, n_threads,
+    eps_start, eps_min, tol_center, max_iter, err, lo, f_out, iters_out, n_threads,
 ):  # fmt: skip
     """Minimax translation of every image, points fixed (Res_j).
+
+    An image is resected over its observations with an error at or above ``lo``
+    only, and the result kept where every other one stays below the max it
+    reaches (then it is the optimum over all of them: the others are inactive
+    there); else it is resected over all of them.  An image with none at or
+    above ``lo`` keeps its translation.
 
     Parameters
     ----------
@@ -185,7 +191,10 @@ def resect_translations(
     fixed_image : int, the image whose translation fixes the gauge (skipped;
         -1 for none).
     norm, eps_start, eps_min, tol_center, max_iter : as above.
-    f_out : (n_images,) float64, iters_out : (n_images,) int64, written.
+    err : (n_obs,) float64, the errors at ``(t, X)``.
+    lo : float, the threshold (``-inf``: every observation, every image).
+    f_out : (n_images,) float64, iters_out : (n_images,) int64, written (the
+        max over all of the image's observations, the FDM steps).
     n_threads : int, as in :func:`intersect_points`.
     """
     n_images = cam_ptr.shape[0] - 1
@@ -194,22 +203,55 @@ def resect_translations(
     n_chunks = max(1, min(n_threads, n_images))
     for ch in prange(n_chunks):
         for j in range(ch, n_images, n_chunks):
-            lo = cam_ptr[j]
-            n = cam_ptr[j + 1] - lo
+            first = cam_ptr[j]
+            n = cam_ptr[j + 1] - first
             if n == 0 or j == fixed_image:
                 f_out[j] = np.nan
+                iters_out[j] = 0
+                continue
+            obs = cam_obs[first : first + n]
+            m = 0
+            f_old = -np.inf
+            for r in range(n):
+                e = err[obs[r]]
+                f_old = max(f_old, e)
+                if not e < lo:
+                    m += 1
+            if m == 0:  # far below the max: nothing to gain
+                f_out[j] = f_old
                 iters_out[j] = 0
                 continue
             A = np.empty((n, 2, 3))
             b = np.empty((n, 2))
             c = np.empty((n, 3))
             d = np.empty(n)
-            _fill_camera_problem(R, focal, uv, obs_point, X, j, cam_obs[lo : lo + n], A, b, c, d)
+            _fill_camera_problem(R, focal, uv, obs_point, X, j, obs, A, b, c, d)
             x = t[j].copy()
-            f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+            steps = 0
+            done = False
+            if m < n:
+                near = np.empty(m, dtype=np.int64)
+                far = np.empty(n - m, dtype=np.int64)
+                q = 0
+                for r in range(n):
+                    if not err[obs[r]] < lo:
+                        near[q] = r
+                        q += 1
+                    else:
+                        far[r - q] = r
+                f, steps = fdm_solve(A[near], b[near], c[near], d[near], m, x, norm,
+                                     eps_start, eps_min, tol_center, max_iter)  # fmt: skip
+                if np.isfinite(f):
+                    f_far = _max_residual(A[far], b[far], c[far], d[far], n - m, x[0], x[1], x[2], norm)
+                    done = f_far < f
+                if not done:
+                    x[:] = t[j]
+            if not done:
+                f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+                steps += it
             if np.isfinite(f):
                 t[j, 0] = x[0]
                 t[j, 1] = x[1]
                 t[j, 2] = x[2]
             f_out[j] = f
-            iters_out[j] = it
+            iters_out[j] = steps
