@@ -128,13 +128,28 @@ def _camera_problem(p, t, X, j):
     return A, b, c, d
 
 
+@pytest.fixture(scope="module")
+def resection_case(tmp_path_factory, make_synthetic):
+    """A small noisy scene with its points at their own optimum, and every image's
+    minimax translation for them from the slow reference (``(f_ref, lower)``)."""
+    path = tmp_path_factory.mktemp("resect") / "m"
+    make_synthetic(path, num_images=8, num_points=60, noise_px=1.0, seed=5)
+    p = extract(read_model(path)).problem
+    t, X = initial_solution(p)
+    _intersect(p, t, X, np.arange(p.n_points, dtype=np.int64), 2)
+    refs = []
+    for j in range(p.n_images):
+        A, b, c, d = _camera_problem(p, t, X, j)
+        f_ref, _, lower = naive.subproblem_min(A, b, c, d, 2, t[j].copy())
+        refs.append((f_ref, lower))
+    return p, t, X, refs
+
+
 @pytest.mark.parametrize("window", [None, 0.1, 0.02])
-def test_resection_over_the_observations_near_the_max_is_the_optimum_over_all(sacre_coeur, window):
+def test_resection_over_the_observations_near_the_max_is_the_optimum_over_all(resection_case, window):
     """Each image resected over its observations within the window only is at its own
     minimax over all of them (the slow reference); an image with none keeps its translation."""
-    p, t0, X0 = sacre_coeur
-    t, X = t0.copy(), X0.copy()
-    _intersect(p, t, X, np.arange(p.n_points, dtype=np.int64), 2)  # points at their own optimum
+    p, t, X, refs = resection_case
     err = residuals(p, t, X, "2")
     f = float(err.max())
     lo = -np.inf if window is None else f * (1.0 - window)
@@ -155,9 +170,10 @@ def test_resection_over_the_observations_near_the_max_is_the_optimum_over_all(sa
             np.testing.assert_array_equal(t_new[j], t[j])  # nothing near the max: kept
             assert it_cam[j] == 0
             continue
-        A, b, c, d = _camera_problem(p, t, X, j)
-        f_ref, _, lower = naive.subproblem_min(A, b, c, d, 2, t[j].copy())
+        f_ref, lower = refs[j]
         assert cam_max[j] <= f_ref * (1.0 + 1e-4), (j, cam_max[j], f_ref)
         assert cam_max[j] >= lower * (1.0 - 1e-6), (j, cam_max[j], lower)
         solved += 1
     assert solved >= 1
+    if window == 0.02:
+        assert solved < p.n_images  # the window left some image out

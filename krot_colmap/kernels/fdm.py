@@ -34,7 +34,7 @@ POLISH_BAND = 1e-2
 
 
 @jit
-def _max_residual(A, b, c, d, n, x0, x1, x2, norm):
+def max_residual(A, b, c, d, n, x0, x1, x2, norm):
     """Max residual at ``(x0, x1, x2)`` (``inf`` if a depth is not positive)."""
     f = -np.inf
     for i in range(n):
@@ -70,7 +70,7 @@ def linear_start(A, b, c, d, n, x, norm):
         n11 += w * (a1 * a1 + e1 * e1)
         n12 += w * (a1 * a2 + e1 * e2)
         n22 += w * (a2 * a2 + e2 * e2)
-    f = _max_residual(A, b, c, d, n, x[0], x[1], x[2], norm)
+    f = max_residual(A, b, c, d, n, x[0], x[1], x[2], norm)
     # Cramer's rule; a singular system keeps the start
     c00 = n11 * n22 - n12 * n12
     c01 = n12 * n02 - n01 * n22
@@ -82,7 +82,7 @@ def linear_start(A, b, c, d, n, x, norm):
     y0 = (r0 * c00 + n01 * (r2 * n12 - r1 * n22) + n02 * (r1 * n12 - r2 * n11)) / det
     y1 = (n00 * (r1 * n22 - r2 * n12) + r0 * c01 + n02 * (r2 * n01 - r1 * n02)) / det
     y2 = (n00 * (r2 * n11 - r1 * n12) + n01 * (r1 * n02 - r2 * n01) + r0 * c02) / det
-    f_y = _max_residual(A, b, c, d, n, y0, y1, y2, norm)
+    f_y = max_residual(A, b, c, d, n, y0, y1, y2, norm)
     if f_y < f:
         x[0] = y0
         x[1] = y1

@@ -14,7 +14,7 @@ import numpy as np
 from numba import prange
 
 from ._jit import POINT_BLOCK, jit, pjit, point_blocks
-from .fdm import _max_residual, fdm_solve, linear_start
+from .fdm import fdm_solve, linear_start, max_residual
 
 
 @jit
@@ -242,7 +242,7 @@ def resect_translations(
                 f, steps = fdm_solve(A[near], b[near], c[near], d[near], m, x, norm,
                                      eps_start, eps_min, tol_center, max_iter)  # fmt: skip
                 if np.isfinite(f):
-                    f_far = _max_residual(A[far], b[far], c[far], d[far], n - m, x[0], x[1], x[2], norm)
+                    f_far = max_residual(A[far], b[far], c[far], d[far], n - m, x[0], x[1], x[2], norm)
                     done = f_far < f
                 if not done:
                     x[:] = t[j]
