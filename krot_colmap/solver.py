@@ -144,21 +144,21 @@ def _normalise_scale(problem: Problem, t: np.ndarray, X: np.ndarray) -> None:
         X /= mean
 
 
-def _near_max(p: Problem, err, f: float, window: float, near: bool, all_points):
-    """The points with an error within ``window`` of the max ``f`` (``near``), or the
-    rest: all points, or none, where the window is 1 or more or ``f`` is not finite."""
-    if window >= 1.0 or not np.isfinite(f) or f <= 0.0:
-        return all_points if near else all_points[:0]
-    return points_near(err, p.pt_ptr, p.pt_obs, f * (1.0 - window), near)
-
-
-def _window_floor(err: np.ndarray, window: float) -> float:
-    """The lowest error within ``window`` of the max of ``err``; ``-inf`` (every error)
-    where the window is 1 or more or the max is not finite."""
-    f = float(err.max()) if err.size else 0.0
+def _window_floor(f: float, window: float) -> float:
+    """The lowest error within ``window`` of the max ``f``; ``-inf`` (every error)
+    where the window is 1 or more or ``f`` is not finite and positive."""
     if window >= 1.0 or not np.isfinite(f) or f <= 0.0:
         return -np.inf
     return f * (1.0 - window)
+
+
+def _near_max(p: Problem, err, f: float, window: float, near: bool, all_points):
+    """The points with an error within ``window`` of the max ``f`` (``near``), or the
+    rest: all points, or none, where :func:`_window_floor` takes every error."""
+    lo = _window_floor(f, window)
+    if lo == -np.inf:
+        return all_points if near else all_points[:0]
+    return points_near(err, p.pt_ptr, p.pt_obs, lo, near)
 
 
 def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
@@ -583,7 +583,7 @@ def solve(
         err_mid = residuals(p, t, X, opts.norm)
         resect_translations(
             p.R, p.focal, p.uv, p.obs_point, p.cam_ptr, p.cam_obs, X, t, -1, norm,
-            *fdm_args, err_mid, _window_floor(err_mid, opts.sweep_window), f_cam, it_cam,
+            *fdm_args, err_mid, _window_floor(float(err_mid.max()), opts.sweep_window), f_cam, it_cam,
             numba.get_num_threads(),
         )  # fmt: skip
         result.fdm_steps += int(it_pts[points].sum() + it_cam.sum())
