@@ -288,8 +288,11 @@ def _run_report(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``krot-colmap``; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    return run(build_parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the parsed command line ``args``; returns the exit code."""
     _setup_logging(args.quiet, args.verbose)
     from .colmap_io import ModelError
     from .output import OutputError
@@ -322,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_INTERRUPTED
         print(f"krot-colmap: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
-    parser.error(f"unknown command {args.command}")
+    print(f"krot-colmap: error: unknown command {args.command}", file=sys.stderr)
     return EXIT_USAGE
 
 
@@ -338,32 +341,46 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
-class _NoScipy:
-    """A meta-path finder that refuses every ``scipy`` module."""
+class _Refuse:
+    """A meta-path finder that refuses ``scipy`` and ``cffi`` (and their submodules)."""
 
-    @staticmethod
-    def find_spec(name, path=None, target=None):
-        if name == "scipy" or name.startswith("scipy."):
+    names = ("scipy", "cffi")
+
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if name.split(".", 1)[0] in cls.names:
             raise ImportError(f"{name} is not probed by the krot-colmap command")
         return None
 
 
-def _numba_without_blas_probe() -> None:
-    """Load numba's array support without its probe for scipy's BLAS.
+def _numba_without_probes() -> None:
+    """Load numba's array and cffi support without their probes of scipy and cffi.
 
     ``numba.np.arraymath`` imports ``scipy.linalg.cython_blas`` at import time
-    to learn whether ``np.dot`` can be compiled: 0.19 s when scipy is installed,
-    for nothing here (no kernel of this package calls BLAS).  With scipy refused
-    while that module loads, numba records "no BLAS" and goes on; scipy imports
-    normally afterwards.  Only in the command's own process (:func:`entrypoint`).
+    to learn whether ``np.dot`` can be compiled: 0.19 s when scipy is installed;
+    ``numba.core.typing.cffi_utils``, which numba's typing loads with the first
+    kernel, builds a ``cffi.FFI()`` (which parses C declarations with pycparser):
+    0.03-0.1 s when cffi is installed.  Neither is used (no kernel of this
+    package calls BLAS or a cffi function).  With both refused while these
+    modules load, numba records "no BLAS" and "no cffi" and goes on; scipy and
+    cffi import normally afterwards.  Only in the command's own process
+    (:func:`entrypoint`).
     """
-    if "numba.np.arraymath" in sys.modules:
+    if "numba.np.arraymath" in sys.modules and "numba.core.typing.cffi_utils" in sys.modules:
         return
-    sys.meta_path.insert(0, _NoScipy)
+    sys.meta_path.insert(0, _Refuse)
     try:
+        import numba.core.typing.cffi_utils  # noqa: F401
         import numba.np.arraymath  # noqa: F401
     finally:
-        sys.meta_path.remove(_NoScipy)
+        sys.meta_path.remove(_Refuse)
+
+
+def _compares_with_open3d(args: argparse.Namespace) -> bool:
+    """Whether the parsed command ends with an open3d comparison."""
+    if args.command == "solve":
+        return not args.json_only
+    return args.command == "report" and args.reference is not None
 
 
 def entrypoint() -> None:
@@ -375,11 +392,18 @@ def entrypoint() -> None:
     model, 0.5 s with the report.  Rarer young collections (hence rarer full
     ones) and a frozen heap at the end save that.  Only here: :func:`main`
     called from Python (the tests, a script) runs with the default settings.
+
+    A command that compares with open3d starts a child that imports it while
+    this process reads and solves (:mod:`krot_colmap.open3d_process`).
     """
     import gc
 
+    from .open3d_process import prefetched
+
     gc.set_threshold(10_000, 10, 10)
-    _numba_without_blas_probe()
-    code = main()
+    args = build_parser().parse_args()  # a usage error exits here (2), before anything starts
+    with prefetched(_compares_with_open3d(args)):
+        _numba_without_probes()
+        code = run(args)
     gc.freeze()  # nothing is left to collect: exit without a last pass over every object
     sys.exit(code)

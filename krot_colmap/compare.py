@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from . import open3d_process
+
 EXTENT_PERCENTILES = (2.0, 98.0)
 RANSAC_REL_THRESHOLD = 0.05  # RANSAC inlier distance, as a fraction of the extent
 RANSAC_MAX_ITERATIONS = 20000
@@ -287,6 +289,9 @@ def compare(
 ) -> Comparison:
     """Align ``points`` onto ``ref_points`` and measure what is left.
 
+    Runs in the command's open3d child where one was started
+    (:mod:`krot_colmap.open3d_process`), with the same result.
+
     Parameters
     ----------
     points, ref_points : (n, 3) matched 3D points (compared, reference), n >= 3.
@@ -299,6 +304,10 @@ def compare(
     ``cameras`` distance statistics after it), ``points``, ``cameras`` and
     ``chamfer`` after the robust alignment.
     """
+    return open3d_process.run(_compare, points, ref_points, centers, ref_centers)
+
+
+def _compare(points, ref_points, centers, ref_centers) -> Comparison:
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     ref_points = np.asarray(ref_points, dtype=np.float64).reshape(-1, 3)
     if centers is None or ref_centers is None:
@@ -353,8 +362,13 @@ def write_comparison_ply(path: str | Path, comparison: Comparison, ref_points: n
     """Write both clouds to one PLY: reference grey, compared coloured by distance.
 
     The colour scale runs from 0 to the 95th percentile of the distances
-    (viridis, purple to yellow); that value is returned.
+    (viridis, purple to yellow); that value is returned.  Runs in the
+    command's open3d child where one was started.
     """
+    return open3d_process.run(_write_comparison_ply, str(path), comparison, ref_points)
+
+
+def _write_comparison_ply(path: str, comparison: Comparison, ref_points: np.ndarray) -> float:
     o3d = _open3d()
     dist = comparison.point_distances
     vmax = float(np.percentile(dist, 95)) if dist.size else 0.0

@@ -195,15 +195,15 @@ def test_help_lists_options():
         assert flag in proc.stdout
 
 
-def test_command_skips_numba_blas_probe_and_scipy_still_imports():
-    """The command's process loads numba without probing scipy's BLAS; kernels
-    run, and scipy imports normally afterwards."""
+def test_command_skips_numba_probes_and_scipy_and_cffi_still_import():
+    """The command's process loads numba without probing scipy's BLAS or cffi;
+    kernels run, and scipy and cffi import normally afterwards."""
     code = (
-        "from krot_colmap.cli import _numba_without_blas_probe\n"
-        "_numba_without_blas_probe()\n"
-        "import numba.np.arraymath as am, sys\n"
-        "assert not am._HAVE_BLAS\n"
-        "assert not any(m == 'scipy' or m.startswith('scipy.') for m in sys.modules)\n"
+        "from krot_colmap.cli import _numba_without_probes\n"
+        "_numba_without_probes()\n"
+        "import numba.np.arraymath as am, numba.core.typing.cffi_utils as cu, sys\n"
+        "assert not am._HAVE_BLAS and not cu.SUPPORTED\n"
+        "assert not any(m.split('.')[0] in ('scipy', 'cffi') for m in sys.modules)\n"
         "import numpy as np\n"
         "from krot_colmap.kernels.residuals import depths\n"
         "out = np.empty(1)\n"
@@ -211,6 +211,7 @@ def test_command_skips_numba_blas_probe_and_scipy_still_imports():
         " np.array([[0.0, 0.0, 1.0]]), out)\n"
         "assert out[0] == 3.0\n"
         "import scipy.linalg\n"
+        "import cffi\n"
         "print('ok')\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

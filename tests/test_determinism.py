@@ -42,3 +42,18 @@ def test_threads_1_and_2_give_identical_outputs(model, tmp_path):
     ra = json.loads((tmp_path / "t1" / "report.json").read_text())
     rb = json.loads((tmp_path / "t2" / "report.json").read_text())
     assert _numbers(ra) == _numbers(rb)
+
+
+def test_command_with_its_open3d_child_reports_as_main_in_process(tmp_path):
+    """The command compares in a child process that imported open3d meanwhile
+    (krot_colmap.open3d_process); main() called from Python compares here."""
+    from krot_colmap.cli import main
+
+    src = SAMPLES / "sacre-coeur"
+    _solve(src, tmp_path / "command", 2)
+    assert main(["solve", str(src), str(tmp_path / "main"), "-q", "--threads", "2"]) == 0
+    rc = json.loads((tmp_path / "command" / "report.json").read_text())
+    rm = json.loads((tmp_path / "main" / "report.json").read_text())
+    assert rc["compare"]["robust"]["points"]["n"] > 0
+    assert _numbers(rc) == _numbers(rm)
+    assert (tmp_path / "command" / "compare.ply").read_bytes() == (tmp_path / "main" / "compare.ply").read_bytes()
