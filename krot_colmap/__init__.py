@@ -9,11 +9,8 @@ import os
 # is small and serial.  Effective only when numpy is not loaded yet (the CLI).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from importlib.metadata import PackageNotFoundError, version  # noqa: E402
-
-try:
-    __version__ = version("krot_colmap")
-except PackageNotFoundError:  # running from a source tree
-    __version__ = "0.1.0"
+# the one place of the version (pyproject.toml reads it): importlib.metadata would
+# cost the command's open3d child 40 ms of imports (krot_colmap.open3d_process)
+__version__ = "0.1.0"
 
 __all__ = ["__version__"]

@@ -36,8 +36,8 @@ _PROTOCOL = pickle.HIGHEST_PROTOCOL
 _BOOT = (
     "import pickle, sys\n"
     "sys.path[:] = pickle.load(sys.stdin.buffer)\n"
-    "from krot_colmap.open3d_process import _serve\n"
-    "_serve(int(sys.argv[1]))\n"
+    "from krot_colmap._open3d_child import serve\n"
+    "serve(int(sys.argv[1]))\n"
 )
 
 
@@ -137,35 +137,3 @@ def run(func: Callable[..., R], *args: Any) -> R:
     if child is None or not child.alive:
         return func(*args)
     return child.call(func, *args)
-
-
-def _serve(reply_fd: int) -> None:
-    """The child's loop: import open3d, then answer each request until stdin closes."""
-    import gc
-    import signal
-
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the command's; it stops the child
-        gc.set_threshold(10_000, 10, 10)  # as the command's process (see cli.entrypoint)
-        from .compare import _open3d
-
-        _open3d()
-        requests = sys.stdin.buffer
-        with os.fdopen(reply_fd, "wb") as replies:
-            while True:
-                try:
-                    func, args = pickle.load(requests)
-                except EOFError:
-                    return
-                try:
-                    reply = ("ok", func(*args))
-                except Exception as exc:
-                    reply = ("raised", exc)
-                try:
-                    data = pickle.dumps(reply, protocol=_PROTOCOL)
-                except Exception:
-                    data = pickle.dumps(("unsent", None), protocol=_PROTOCOL)
-                replies.write(data)
-                replies.flush()
-    except BaseException:  # the parent runs the call itself; no traceback on its terminal
-        os._exit(1)
