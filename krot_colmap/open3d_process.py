@@ -54,9 +54,10 @@ class Open3DProcess:
     @classmethod
     def start(cls) -> Open3DProcess | None:
         """Launch the child (it imports open3d at once); None if that fails or is unsupported."""
-        if os.name != "posix":  # pass_fds
+        if os.name != "posix" or not sys.executable:  # pass_fds; an embedded interpreter
             return None
         read_fd, write_fd = os.pipe()
+        proc = None
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-c", _BOOT, str(write_fd)],
@@ -65,8 +66,13 @@ class Open3DProcess:
             )  # fmt: skip
             pickle.dump(list(sys.path), proc.stdin, protocol=_PROTOCOL)
             proc.stdin.flush()
-        except (OSError, ValueError) as exc:
+        except Exception as exc:  # no interpreter to start, a full process table, ...
             logger.debug("open3d child not started: %s", exc)
+            if proc is not None:  # it started but does not take its first message
+                proc.kill()
+                proc.wait()
+                with contextlib.suppress(OSError):
+                    proc.stdin.close()
             os.close(read_fd)
             return None
         finally:

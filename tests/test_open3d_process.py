@@ -86,3 +86,12 @@ def test_nested_or_disabled_starts_nothing():
     with op.prefetched() as outer, op.prefetched() as inner:
         assert outer is not None and inner is None and op._ACTIVE is outer
     assert op._ACTIVE is None
+
+
+def test_no_interpreter_to_start_means_no_child(monkeypatch):
+    monkeypatch.setattr(op.sys, "executable", "")
+    assert op.Open3DProcess.start() is None
+    monkeypatch.setattr(op.sys, "executable", "/nonexistent/python")
+    with op.prefetched() as child:
+        assert child is None
+        assert cmp.compare(np.eye(3) * 2.0 + 1.0, np.eye(3) * 2.0 + 1.0).summary["n_points"] == 3
