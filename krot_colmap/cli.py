@@ -390,8 +390,9 @@ def entrypoint() -> None:
     that every full garbage collection walks again, during the run and at
     interpreter exit: about 0.2 s of a warm ``solve --json-only`` of a small
     model, 0.5 s with the report.  Rarer young collections (hence rarer full
-    ones) and a frozen heap at the end save that.  Only here: :func:`main`
-    called from Python (the tests, a script) runs with the default settings.
+    ones) save that during the run, and :func:`_exit_now` at its end.  Only
+    here: :func:`main` called from Python (the tests, a script) runs with the
+    default settings.
 
     A command that compares with open3d starts a child that imports it while
     this process reads and solves (:mod:`krot_colmap.open3d_process`).
@@ -405,5 +406,23 @@ def entrypoint() -> None:
     with prefetched(_compares_with_open3d(args)):
         _numba_without_probes()
         code = run(args)
-    gc.freeze()  # nothing is left to collect: exit without a last pass over every object
-    sys.exit(code)
+    _exit_now(code)
+
+
+def _exit_now(code: int) -> None:
+    """End the command's process once its output is flushed, without the interpreter's teardown.
+
+    By now every file the command wrote is closed (and renamed into place), its
+    open3d child stopped and its temporary folder removed.  What is left is
+    Python's finalization: modules torn down one by one and numba's and llvmlite's
+    exit handlers, 54 ms of a warm ``solve`` of a small model against 17 ms for
+    the process's own end (medians of 8).
+    """
+    import contextlib
+    import os
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe (``| head``): nothing more to say
+            stream.flush()
+    os._exit(code)
