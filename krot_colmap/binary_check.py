@@ -8,7 +8,10 @@ the end of the loop).  This module walks the record layout of
 the bytes left, and raises :class:`BinaryModelError` with a one-line message
 on the first inconsistency, so that pycolmap only ever sees files whose layout
 is complete.  It does not import pycolmap; the number of parameters of each
-camera model id is passed in.
+camera model id is passed in.  The same walk of ``images.bin`` hands
+:func:`krot_colmap.colmap_io.extract` every image's observations as arrays
+(:func:`image_points2D`), which pycolmap's ``Point2D`` objects give only one
+by one.
 
 Layout (little endian), as written by COLMAP 3.12 / 4.x:
 
@@ -31,6 +34,8 @@ from __future__ import annotations
 import struct
 from collections.abc import Mapping
 from pathlib import Path
+
+import numpy as np
 
 _U64 = struct.Struct("<Q")
 _U32 = struct.Struct("<I")
@@ -141,9 +146,10 @@ def _check_frames(path: Path) -> None:
     r.finish()
 
 
-def _check_images(path: Path) -> None:
-    r = _Reader(path)
+def _image_blocks(r: _Reader) -> list[tuple[int, int, int]]:
+    """Walk ``images.bin``: ``(image_id, offset, n_points2D)`` of each image's points2D."""
     n = r.count("images", _IMAGE_HEAD.size + 9)
+    blocks = []
     for i in range(n):
         head = r.unpack(_IMAGE_HEAD, f"image {i}")
         end = r.data.find(b"\0", r.pos, r.pos + _MAX_NAME)
@@ -155,8 +161,39 @@ def _check_images(path: Path) -> None:
             raise r.fail(
                 f"image {head[0]} claims {n_points2D} points2D, more than the file can hold"
             )
+        blocks.append((int(head[0]), r.pos, int(n_points2D)))
         r.pos += n_points2D * _POINT2D
     r.finish()
+    return blocks
+
+
+def _check_images(path: Path) -> None:
+    _image_blocks(_Reader(path))
+
+
+POINT2D_ROW = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<u8")])
+
+
+def image_points2D(path: Path) -> dict[int, np.ndarray]:
+    """Each image's points2D in ``images.bin``, straight from the file.
+
+    Returns
+    -------
+    dict : ``image_id`` -> (n_points2D,) rows of :data:`POINT2D_ROW` (``x``,
+    ``y``, ``point3D_id`` as written, ``2**64 - 1`` for none), views of the
+    file's bytes.
+
+    Raises
+    ------
+    BinaryModelError
+        As :func:`check_binary_model` does for ``images.bin``.
+    """
+    r = _Reader(path)
+    blocks = _image_blocks(r)
+    return {
+        image_id: np.frombuffer(r.data, dtype=POINT2D_ROW, count=n, offset=offset)
+        for image_id, offset, n in blocks
+    }
 
 
 def _check_points3D(path: Path) -> None:

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from .binary_check import BinaryModelError, check_binary_model
+from .arrays import unique_sorted
+from .binary_check import BinaryModelError, check_binary_model, image_points2D
 from .problem import Problem, build_problem
 
 logger = logging.getLogger(__name__)
@@ -200,8 +201,48 @@ def _observations(points2D) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([rows["x"], rows["y"]], axis=1), rows["point3D_id"].copy()
 
 
-def extract(rec: pycolmap.Reconstruction) -> Extracted:
+_NO_POINT3D = np.uint64(2**64 - 1)  # COLMAP's kInvalidPoint3DId
+
+
+def read_points2D(path: str | Path) -> dict[int, np.ndarray] | None:
+    """Every image's points2D of the binary model at ``path``, for :func:`extract`.
+
+    ``images.bin`` read straight into arrays (:func:`.binary_check.image_points2D`);
+    None for a text model or a file that cannot be walked (then :func:`extract`
+    reads pycolmap's objects, and :func:`read_model` reports the error).
+    """
+    path = Path(path)
+    try:
+        if _model_format(path) != ".bin":
+            return None
+        return image_points2D(path / "images.bin")
+    except (ModelError, BinaryModelError, OSError):
+        return None
+
+
+def _file_observations(rows: np.ndarray | None, image) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_observations` of ``image`` from its ``images.bin`` rows; None where they
+    do not match the image that pycolmap read (its number of observations) or hold a
+    point3D_id beyond int64."""
+    if rows is None:
+        return None
+    has = rows["point3D_id"] != _NO_POINT3D
+    ids = rows["point3D_id"][has]
+    if ids.size != image.num_points3D or (ids.size and ids.max() > np.iinfo(np.int64).max):
+        return None
+    return np.stack([rows["x"][has], rows["y"][has]], axis=1), ids.astype(np.int64)
+
+
+def extract(rec: pycolmap.Reconstruction, points2D: dict[int, np.ndarray] | None = None) -> Extracted:
     """Rotations, normalised observations and tracks of the registered images.
+
+    Parameters
+    ----------
+    rec : the model, as :func:`read_model` read it.
+    points2D : :func:`read_points2D` of the folder ``rec`` was read from, if it has
+        not been modified since: each image's observations are taken from these
+        arrays (where they match pycolmap's count) instead of pycolmap's objects
+        one by one.  The result is the same (Tower: 0.33 s to 0.11 s).
 
     Raises
     ------
@@ -239,10 +280,15 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
         R_all.append(pose.rotation.matrix())
         t_all.append(np.asarray(pose.translation, dtype=np.float64))
         focal_all.append(_focal(camera))
-        points2D = image.get_observation_points2D()
-        if not points2D:
+        found = _file_observations(points2D.get(image_id), image) if points2D is not None else None
+        if found is None:
+            observed = image.get_observation_points2D()
+            if not observed:
+                continue
+            found = _observations(observed)
+        xy, pids = found
+        if not pids.size:
             continue
-        xy, pids = _observations(points2D)
         if not np.all(np.isfinite(xy)):
             raise ModelError(f"image {image_id} ({image.name}) has a NaN or inf keypoint")
         uv = _undistort(camera, xy, image_id)
@@ -264,7 +310,7 @@ def extract(rec: pycolmap.Reconstruction) -> Extracted:
         )
     uniq, inverse, counts = np.unique(obs_pid, return_inverse=True, return_counts=True)
     # a point needs rays from 2 distinct images; repeats in one image are duplicates
-    pair = np.unique(inverse * len(image_ids) + obs_image)
+    pair = unique_sorted(inverse * len(image_ids) + obs_image)
     n_images_per_point = np.bincount(pair // len(image_ids), minlength=uniq.size)
     n_duplicates = int(obs_pid.size - pair.size)
     keep_pt = n_images_per_point >= 2

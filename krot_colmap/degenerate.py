@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import unique_sorted
 from .problem import Problem
 
 # Parallax below which a point counts as at infinity (pixels).  Real COLMAP
@@ -76,7 +77,7 @@ def find_degenerate(problem: Problem, min_parallax_px: float = MIN_PARALLAX_PX) 
     keep_image = np.ones(p.n_images, dtype=bool)
     while True:
         live = keep_point[p.obs_point] & keep_image[p.obs_image]
-        pairs = np.unique(p.obs_point[live] * p.n_images + p.obs_image[live])
+        pairs = unique_sorted(p.obs_point[live] * p.n_images + p.obs_image[live])
         imgs_per_pt = np.bincount(pairs // p.n_images, minlength=p.n_points)
         pts_per_img = np.bincount(pairs % p.n_images, minlength=p.n_images)
         new_point = keep_point & (imgs_per_pt >= 2)

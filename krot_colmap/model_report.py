@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .align import camera_centers
-from .colmap_io import Extracted, extract, read_model, write_model
+from .colmap_io import Extracted, extract, read_model, read_points2D, write_model
 from .evaluate import error_stats, format_table
 from .problem import Problem
 from .solver import residuals
@@ -523,7 +523,7 @@ def report_model(
     if step:
         step("reading")
     rec = read_model(model)
-    ex = extract(rec)
+    ex = extract(rec, read_points2D(model))
     sol = solution_of(ex)
     if step:
         step("statistics")
@@ -540,7 +540,7 @@ def report_model(
         if step:
             step("reading the reference")
         ref_rec = read_model(reference)
-        ref = solution_of(extract(ref_rec))
+        ref = solution_of(extract(ref_rec, read_points2D(reference)))
         result["reference"] = str(reference)
         result["reference_stats"] = model_stats(ref, norm)
     if out is None:

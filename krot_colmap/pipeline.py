@@ -20,6 +20,7 @@ from .colmap_io import (
     extract,
     finite_model,
     read_model,
+    read_points2D,
     write_model,
 )
 from .evaluate import error_stats, format_table
@@ -110,7 +111,7 @@ def solve_model(
     step("reading")
     tic = time.perf_counter()
     rec = read_model(input_dir)
-    ex = extract(rec)
+    ex = extract(rec, read_points2D(input_dir))
     plan = plan_parts(ex, opts.keep_components)
     ex = plan.extracted
     p = ex.problem

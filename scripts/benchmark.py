@@ -113,10 +113,10 @@ def _set_threads(n: int) -> None:
 
 
 def _load(path: Path):
-    from krot_colmap.colmap_io import extract, read_model
+    from krot_colmap.colmap_io import extract, read_model, read_points2D
 
     rec = read_model(path)
-    return rec, extract(rec)
+    return rec, extract(rec, read_points2D(path))
 
 
 def _fingerprint(problem) -> str:
