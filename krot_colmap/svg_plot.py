@@ -428,7 +428,8 @@ class Axes:
             ok = np.isfinite(px) & np.isfinite(py)
             q = np.unique(np.round(np.column_stack([px[ok], py[ok]])), axis=0)  # one dot per pixel
             drawn.append(q)
-            d = "".join(f"M{_num(u)} {_num(v)}h0" for u, v in q)
+            # whole pixels now: as integers, the same text as _num's, 5x faster (Tower: 22,000 dots)
+            d = "".join(f"M{u} {v}h0" for u, v in q.astype(np.int64).tolist())
             return (f'<path d="{d}" fill="none" stroke="{a.color}" stroke-width="{a.width:g}" stroke-linecap="round" '
                     f'opacity="{a.opacity:g}"/>')  # fmt: skip
         raise ValueError(a.kind)

@@ -7,7 +7,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from krot_colmap.svg_plot import Figure, linear_labels, log_ticks, nice_ticks
+from krot_colmap.svg_plot import Figure, _num, linear_labels, log_ticks, nice_ticks
 
 SVG = "{http://www.w3.org/2000/svg}"
 
@@ -115,3 +115,6 @@ def test_dots_are_drawn_once_per_pixel():
     root = _parse(fig.svg("plot-dots"))
     same, spread = [p.get("d") for p in root.iter(f"{SVG}path") if p.get("stroke-linecap") == "round"]
     assert same.count("M") == 1 and spread.count("M") == 50
+    # whole pixels, written as integers: the text _num gives them (no "-0", no ".0")
+    moves = [m.split("h")[0].split(" ") for m in spread.split("M")[1:]]
+    assert all(u == _num(float(u)) and v == _num(float(v)) for u, v in moves)
