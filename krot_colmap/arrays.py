@@ -13,9 +13,22 @@ def unique_sorted(values: np.ndarray) -> np.ndarray:
     pairs of gustav-ii-adolf), against 6 ms for this.
     """
     s = np.sort(np.asarray(values).ravel())
-    if s.size == 0:
-        return s
-    keep = np.empty(s.size, dtype=bool)
-    keep[0] = True
-    np.not_equal(s[1:], s[:-1], out=keep[1:])
-    return s[keep]
+    return s[_run_starts(s)]
+
+
+def unique_rows(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``np.unique(np.column_stack([u, v]), axis=0)`` of finite (n,) ``u``, ``v``, by one
+    lexsort (the report's 20,000 dots: 4 ms against 16 ms)."""
+    order = np.lexsort((v, u))
+    q = np.column_stack([u[order], v[order]])
+    return q[_run_starts(q)]
+
+
+def _run_starts(s: np.ndarray) -> np.ndarray:
+    """(n,) bool: the rows of the sorted ``s`` that differ from the row before them."""
+    keep = np.empty(len(s), dtype=bool)
+    if len(s):
+        keep[0] = True
+        diff = s[1:] != s[:-1]
+        keep[1:] = diff if diff.ndim == 1 else diff.any(axis=1)
+    return keep

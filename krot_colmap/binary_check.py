@@ -8,10 +8,10 @@ the end of the loop).  This module walks the record layout of
 the bytes left, and raises :class:`BinaryModelError` with a one-line message
 on the first inconsistency, so that pycolmap only ever sees files whose layout
 is complete.  It does not import pycolmap; the number of parameters of each
-camera model id is passed in.  The same walk of ``images.bin`` hands
-:func:`krot_colmap.colmap_io.extract` every image's observations as arrays
-(:func:`image_points2D`), which pycolmap's ``Point2D`` objects give only one
-by one.
+camera model id is passed in.  The walk of ``images.bin``, run a second time
+(:func:`image_points2D`: 3 ms on Tower's model), hands
+:func:`krot_colmap.colmap_io.extract` every image's observations as arrays,
+which pycolmap's ``Point2D`` objects give only one by one.
 
 Layout (little endian), as written by COLMAP 3.12 / 4.x:
 

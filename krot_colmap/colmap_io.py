@@ -282,10 +282,7 @@ def extract(rec: pycolmap.Reconstruction, points2D: dict[int, np.ndarray] | None
         focal_all.append(_focal(camera))
         found = _file_observations(points2D.get(image_id), image) if points2D is not None else None
         if found is None:
-            observed = image.get_observation_points2D()
-            if not observed:
-                continue
-            found = _observations(observed)
+            found = _observations(image.get_observation_points2D())
         xy, pids = found
         if not pids.size:
             continue

@@ -27,11 +27,12 @@ import sys
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
+from ._open3d_child import _PROTOCOL
+
 logger = logging.getLogger("krot_colmap")
 
 R = TypeVar("R")
 
-_PROTOCOL = pickle.HIGHEST_PROTOCOL
 # the child reads the parent's sys.path first, so that it imports the same krot_colmap
 _BOOT = (
     "import pickle, sys\n"
@@ -140,6 +141,4 @@ def prefetched(enabled: bool = True) -> Iterator[Open3DProcess | None]:
 def run(func: Callable[..., R], *args: Any) -> R:
     """``func(*args)``: in the child of :func:`prefetched` where one runs, else here."""
     child = _ACTIVE
-    if child is None or not child.alive:
-        return func(*args)
-    return child.call(func, *args)
+    return func(*args) if child is None else child.call(func, *args)

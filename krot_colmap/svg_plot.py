@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .arrays import unique_rows
+
 FONT_SIZE = 12.0  # px, tick labels, axis labels, legend
 TITLE_SIZE = 13.0
 CHAR_WIDTH = 0.62  # average glyph width of a sans-serif font (DejaVu's digits: 0.64), in font sizes
@@ -53,16 +55,6 @@ def _num(v: float) -> str:
     s = f"{v:.1f}"
     s = s[:-2] if s.endswith(".0") else s
     return "0" if s == "-0" else s
-
-
-def _unique_pixels(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``np.unique(np.column_stack([u, v]), axis=0)`` of finite values, by one lexsort
-    (Tower's dots: 9 ms a plot against np.unique's row sort)."""
-    order = np.lexsort((v, u))
-    q = np.column_stack([u[order], v[order]])
-    if len(q) > 1:
-        q = q[np.concatenate(([True], np.any(q[1:] != q[:-1], axis=1)))]
-    return q
 
 
 # ----------------------------------------------------------------------------- ticks
@@ -436,7 +428,7 @@ class Axes:
         if a.kind == "dots":
             px, py = sx(a.x), sy(a.y)
             ok = np.isfinite(px) & np.isfinite(py)
-            q = _unique_pixels(np.round(px[ok]), np.round(py[ok]))  # one dot per pixel
+            q = unique_rows(np.round(px[ok]), np.round(py[ok]))  # one dot per pixel
             drawn.append(q)
             # whole pixels now: as integers, the same text as _num's, 5x faster (Tower: 22,000 dots)
             d = "".join(f"M{u} {v}h0" for u, v in q.astype(np.int64).tolist())

@@ -33,7 +33,7 @@ def test_the_arrays_give_the_objects_problem(where):
 
 
 def test_a_table_that_does_not_match_is_not_used(make_synthetic, tmp_path):
-    rec = make_synthetic(tmp_path / "m", num_images=6, num_points=80, seed=4)
+    make_synthetic(tmp_path / "m", num_images=6, num_points=80, seed=4)
     path = tmp_path / "m"
     table = dict(read_points2D(path))
     reference = extract(read_model(path))
@@ -44,7 +44,6 @@ def test_a_table_that_does_not_match_is_not_used(make_synthetic, tmp_path):
     table[some] = rows  # one observation fewer than pycolmap read: this image falls back
     del table[sorted(table)[1]]  # and an image missing from the table falls back too
     _same(extract(read_model(path), table), reference)
-    assert rec is not None
 
 
 def test_text_models_have_no_table():

@@ -7,7 +7,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from krot_colmap.svg_plot import Figure, _num, _unique_pixels, linear_labels, log_ticks, nice_ticks
+from krot_colmap.arrays import unique_rows
+from krot_colmap.svg_plot import Figure, _num, linear_labels, log_ticks, nice_ticks
 
 SVG = "{http://www.w3.org/2000/svg}"
 
@@ -121,11 +122,11 @@ def test_dots_are_drawn_once_per_pixel():
 
 
 @pytest.mark.parametrize("n", [0, 1, 2, 3000])
-def test_unique_pixels_is_np_unique_of_the_rows(n):
+def test_unique_rows_is_np_unique_of_the_rows(n):
     rng = np.random.default_rng(n)
     u, v = np.round(rng.normal(scale=20, size=n)), np.round(rng.normal(scale=20, size=n))
     if n > 2:
         u[:3], v[:3] = [-0.0, 0.0, 0.0], [0.0, -0.0, 0.0]  # signed zeros are one pixel
-    got = _unique_pixels(u, v)
+    got = unique_rows(u, v)
     want = np.unique(np.column_stack([u, v]), axis=0)
     assert got.shape == want.shape and np.array_equal(got, want)
