@@ -8,9 +8,9 @@ import numpy as np
 def unique_sorted(values: np.ndarray) -> np.ndarray:
     """``np.unique(values)`` of a 1-D array, by one sort.
 
-    numpy 2.3+ answers a plain ``np.unique`` of integers from a hash table, then
-    sorts: 0.34-0.44 s for 390,000 int64 spread over 2**40 (the (point, image)
-    pairs of gustav-ii-adolf), against 6 ms for this.
+    numpy 2.4 answers a plain ``np.unique`` of integers through a hash table
+    (``_unique_hash``): 0.34-0.44 s for 390,000 random int64 below 2**40 (as many
+    as gustav-ii-adolf has (point, image) pairs), against 6 ms for this.
     """
     s = np.sort(np.asarray(values).ravel())
     return s[_run_starts(s)]
