@@ -18,6 +18,7 @@ from test_kernels import random_scene  # noqa: E402
 
 from krot_colmap.global_step import _to_linear_gauge, lawson_steps  # noqa: E402
 from krot_colmap.init import linear_solve, weighted_linear_solve  # noqa: E402
+from krot_colmap.kernels.linear import schur_system  # noqa: E402
 from krot_colmap.options import SolverOptions  # noqa: E402
 from krot_colmap.problem import build_problem  # noqa: E402
 from krot_colmap.solver import solve  # noqa: E402
@@ -86,6 +87,21 @@ def test_weighted_linear_solve_matches_dense_least_squares():
     scale = np.abs(X_ref).max()
     np.testing.assert_allclose(t1, t_ref, rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(X1, X_ref, rtol=0, atol=1e-9 * scale)
+
+
+def test_schur_system_is_the_same_bit_for_bit_with_any_number_of_slots():
+    """Each slot owns the rows (and its own copy of ``rhs``) of the images ``c % n_slots``:
+    the sums run in point order whatever the slot count, so every bit is the same."""
+    p, *_ = _scene(6, noise_px=2.0, n_im=9, n_pt=120)
+    weight = np.random.default_rng(7).uniform(0.3, 3.0, p.n_obs)
+    cam_index = np.arange(p.n_images) - 1  # image 0 fixed
+    args = (p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, p.n_images - 1)
+    ref = schur_system(*args, 1)
+    assert np.count_nonzero(ref[1]) > p.n_images  # rhs is more than the depths' +1 per image
+    for n_slots in (2, 3, 5, 64):
+        out = schur_system(*args, n_slots)
+        for a, b in zip(ref, out, strict=True):
+            assert np.array_equal(a, b)
 
 
 @pytest.mark.parametrize("norm", ["2", "1", "inf"])

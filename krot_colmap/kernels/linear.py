@@ -86,9 +86,15 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
                 for e in range(pt_ptr[k], pt_ptr[k + 1]):
                     col[e] = cam_index[obs_image[pt_obs[e]]]
     n_slots = max(min(n_slots, n_free), 1)
+    # each slot sums its part of rhs in a row of its own: the entries of two slots'
+    # images share cache lines, which writes from both threads would pass to and fro
+    rhs_slot = np.zeros((n_slots, m))
     for slot in prange(n_slots):
         _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
-                    rows, Hkk_inv, hs_all, S, rhs)  # fmt: skip
+                    rows, Hkk_inv, hs_all, S, rhs_slot[slot])  # fmt: skip
+    for c in range(n_free):
+        for a in range(3):
+            rhs[3 * c + a] = rhs_slot[c % n_slots, 3 * c + a]
     for r in prange(m):  # S is symmetric: the upper blocks were summed, copy them down
         for c in range((r // 3) * 3):
             S[r, c] = S[c, r]
