@@ -693,6 +693,58 @@ def test_line_search_kink_minimum(norm, u0, u1, w, alpha_star, f_star):
     assert f == pytest.approx(f_star, rel=1e-6), (alpha, f)
 
 
+def _max_piece_every(u0, u1, z, w, norm, alpha):
+    """The maximal piece from every piece's value and slope (``_piece``), in order:
+    the rule ``max_piece_in`` states, without its shortcut."""
+    fmax, smax, imax, qmax = -np.inf, 0.0, -1, 0
+    for i in range(len(z)):
+        if not z[i] + alpha * w[i] > 0.0:
+            return np.inf, np.inf, -1, 0
+        for q in range(1 if norm == 2 else 4):
+            val, slope = line_search._piece(u0, u1, z, w, norm, i, q, alpha)
+            if val > fmax or (val == fmax and slope > smax):
+                fmax, smax, imax, qmax = val, slope, i, q
+    return fmax, smax, imax, qmax
+
+
+@pytest.mark.parametrize("norm", NORMS, ids=NORM_IDS)
+def test_max_piece_takes_the_slope_only_where_needed_and_gives_the_same_numbers(norm):
+    """``max_piece_in`` computes a slope only for a piece at or above the max so far:
+    the same value, slope and piece, bit for bit, as evaluating every piece, with
+    ties in value (repeated residuals) broken by the larger slope, then the first."""
+    rng = np.random.default_rng(730 + norm)
+    for trial in range(200):
+        n = int(rng.integers(1, 15))
+        u0 = rng.standard_normal((n, 2))
+        u1 = rng.standard_normal((n, 2))
+        z = rng.uniform(0.5, 2.0, n)
+        w = rng.uniform(-0.3, 0.3, n)
+        if trial % 2:  # exact ties: copies of residuals, some along other directions
+            src = rng.integers(0, n, n // 2)
+            dst = rng.integers(0, n, n // 2)
+            u0[dst], z[dst] = u0[src], z[src]
+            u1[dst[::2]], w[dst[::2]] = u1[src[::2]], w[src[::2]]
+        for alpha in (0.0, float(rng.uniform(0.0, 0.5)), 10.0):
+            got = line_search.max_piece_in(u0, u1, z, w, 0, n, norm, alpha)
+            assert got == _max_piece_every(u0, u1, z, w, norm, alpha)
+
+
+def test_depth_limit_is_the_plain_minimum():
+    """``depth_limit`` divides only where a quotient can be below the least so far:
+    the same minimum, bit for bit, equal quotients included."""
+    rng = np.random.default_rng(740)
+    for trial in range(300):
+        n = int(rng.integers(1, 20))
+        z = rng.uniform(0.1, 3.0, n)
+        w = rng.uniform(-1.0, 1.0, n)
+        if trial % 3 == 0:
+            z[: n // 2] = z[0]
+            w[: n // 2] = w[0]
+        neg = w < 0.0
+        ref = float(np.min(-z[neg] / w[neg])) if neg.any() else np.inf
+        assert line_search.depth_limit(z, w, n) == ref
+
+
 def test_line_search_no_descent_returns_zero():
     rng = np.random.default_rng(720)
     for norm in NORMS:

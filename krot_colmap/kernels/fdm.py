@@ -111,11 +111,17 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
     (f, iterations) : the final max residual and the number of steps taken.
     """
     P = num_pieces(norm)
-    G = np.empty((n * P, 3))
-    u0 = np.empty((n, 2))
-    u1 = np.empty((n, 2))
-    z = np.empty(n)
-    w = np.empty(n)
+    # every array in one allocation (a sub-problem takes about ten steps: an
+    # allocation per array weighed a few percent of a triangulation)
+    ws = np.empty(3 * n * P + 8 * n)
+    G = ws[: 3 * n * P].reshape((n * P, 3))
+    o = 3 * n * P
+    u0 = ws[o : o + 2 * n].reshape((n, 2))
+    u1 = ws[o + 2 * n : o + 4 * n].reshape((n, 2))
+    z = ws[o + 4 * n : o + 5 * n]
+    w = ws[o + 5 * n : o + 6 * n]
+    nv = ws[o + 6 * n : o + 7 * n]  # norm of each residual's numerator
+    vz = ws[o + 7 * n : o + 8 * n]  # and its value
     # positions after the previous step and two steps back
     p10, p11, p12 = x[0], x[1], x[2]
     p20, p21, p22 = x[0], x[1], x[2]
@@ -134,16 +140,23 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
         for i in range(n):
             if z[i] <= 0.0:
                 return np.inf, steps
-            f = max(f, norm_value(u0[i, 0], u0[i, 1], norm) / z[i])
+            nv[i] = norm_value(u0[i, 0], u0[i, 1], norm)
+            vz[i] = nv[i] / z[i]
+            f = max(f, vz[i])
         if f <= 0.0:
             break
         thresh = f * (1.0 - eps)
+        # a residual this far below the band has no piece in it (no piece exceeds its
+        # residual; the margin covers the rounding of a piece's value below)
+        skip = thresh * (1.0 - 1e-12)
         k = 0
         for i in range(n):
+            if vz[i] < skip:
+                continue
             inv = 1.0 / z[i]
             for q in range(P):
                 if norm == 2:
-                    nu = math.sqrt(u0[i, 0] ** 2 + u0[i, 1] ** 2)
+                    nu = nv[i]
                     val = nu * inv
                     if val < thresh or nu == 0.0:
                         continue

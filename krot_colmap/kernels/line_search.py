@@ -64,13 +64,28 @@ def max_piece_in(u0, u1, z, w, start, stop, norm, alpha):
         if den <= 0.0:
             return np.inf, np.inf, -1, 0
         for q in range(P):
-            val, slope = _piece(u0, u1, z, w, norm, i, q, alpha)
-            if val > fmax or (val == fmax and slope > smax):
-                fmax = val
-                smax = slope
-                imax = i
-                qmax = q
+            # the value first, and the slope (two more divisions) only where the piece
+            # can be the maximal one: the numbers of :func:`_piece` where they are used
+            val = _piece_value(u0, u1, norm, i, q, alpha, den)
+            if val >= fmax:
+                slope = _piece(u0, u1, z, w, norm, i, q, alpha)[1]
+                if val > fmax or slope > smax:
+                    fmax = val
+                    smax = slope
+                    imax = i
+                    qmax = q
     return fmax, smax, imax, qmax
+
+
+@jit
+def _piece_value(u0, u1, norm, i, q, alpha, den):
+    """The value of :func:`_piece` (``den``: its depth at ``alpha``, positive)."""
+    v1 = u0[i, 0] + alpha * u1[i, 0]
+    v2 = u0[i, 1] + alpha * u1[i, 1]
+    if norm == 2:
+        return math.sqrt(v1 * v1 + v2 * v2) / den
+    s1, s2 = piece_signs(norm, q)
+    return (s1 * v1 + s2 * v2) / den
 
 
 @jit
@@ -146,7 +161,9 @@ def depth_limit(z, w, n):
     """The largest step keeping every depth ``z + alpha w`` positive (``inf`` if none falls)."""
     alpha_max = np.inf
     for i in range(n):
-        if w[i] < 0.0:
+        # the division only where its quotient can be below the least so far (the
+        # margin covers the rounding of the product): the same minimum
+        if w[i] < 0.0 and z[i] <= alpha_max * (-w[i]) * (1.0 + 1e-12):
             alpha_max = min(alpha_max, -z[i] / w[i])
     return alpha_max
 

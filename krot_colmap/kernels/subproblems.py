@@ -110,18 +110,25 @@ def intersect_points(
     """
     m = points.shape[0]
     n_blocks, n_chunks = point_blocks(m, n_threads)
+    n_max = 1
+    for q in range(m):
+        n_max = max(n_max, pt_ptr[points[q] + 1] - pt_ptr[points[q]])
     for ch in prange(n_chunks):
+        # the chunk's sub-problems in one buffer, sized for the longest track
+        A = np.empty((n_max, 2, 3))
+        b = np.empty((n_max, 2))
+        c = np.empty((n_max, 3))
+        d = np.empty(n_max)
+        x = np.empty(3)
         for blk in range(ch, n_blocks, n_chunks):
             for q in range(blk * POINT_BLOCK, min(m, (blk + 1) * POINT_BLOCK)):
                 k = points[q]
                 lo = pt_ptr[k]
                 n = pt_ptr[k + 1] - lo
-                A = np.empty((n, 2, 3))
-                b = np.empty((n, 2))
-                c = np.empty((n, 3))
-                d = np.empty(n)
                 _fill_point_problem(R, focal, uv, obs_image, t, pt_obs[lo : lo + n], A, b, c, d)
-                x = X[k].copy()
+                x[0] = X[k, 0]
+                x[1] = X[k, 1]
+                x[2] = X[k, 2]
                 linear_start(A, b, c, d, n, x, norm)
                 f, it = fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
                 if np.isfinite(f):
