@@ -821,6 +821,23 @@ def test_fdm_resection_reaches_minimax(norm):
     )
 
 
+def test_fdm_folded_for_the_2_norm_is_the_generic_body_bit_for_bit():
+    """``fdm_solve`` runs a copy of its body folded for the 2-norm: the same point,
+    value and step count as the body compiled for any norm (called from Python)."""
+    rng = np.random.default_rng(820)
+    for trial in range(40):
+        make = point_problem if trial % 2 else camera_problem
+        A, b, c, d, x_true = make(rng, int(rng.integers(3, 16)), rng.uniform(1.0, 5.0))
+        x0 = x_true + rng.uniform(0.05, 0.5) * rng.standard_normal(3)
+        if not np.all(c @ x0 + d > 0):
+            continue
+        settings = (fdm.FDM_EPS_START, fdm.FDM_EPS_MIN, fdm.FDM_TOL_CENTER, fdm.FDM_MAX_ITER)
+        x1, x2 = x0.copy(), x0.copy()
+        out1 = fdm.fdm_solve(A, b, c, d, len(d), x1, 2, *settings)
+        out2 = fdm._fdm_solve(A, b, c, d, len(d), x2, 2, *settings)
+        assert out1 == out2 and np.array_equal(x1, x2)
+
+
 # ---------------------------------------------------------------------------
 # 6. linear initialisation
 # ---------------------------------------------------------------------------

@@ -39,6 +39,12 @@ def jit(func):
     return numba.njit(**_FLAGS)(func)
 
 
+def jit_inline(func):
+    """:func:`jit`, and inlined where called from another kernel (numba IR level): a
+    caller that passes a constant argument gets a copy folded for it."""
+    return numba.njit(inline="always", **_FLAGS)(func)
+
+
 def pjit(func):
     """Compile ``func`` as a parallel kernel (``prange`` loops) with the flags."""
     return numba.njit(parallel=True, **_FLAGS)(func)

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ._jit import jit
+from ._jit import jit, jit_inline
 from .kkt import kkt_polish, row_at
 from .line_search import line_search
 from .meb import meb_center
@@ -110,6 +110,14 @@ def fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
     -------
     (f, iterations) : the final max residual and the number of steps taken.
     """
+    if norm == 2:  # a copy of the body with the norm's branches folded
+        return _fdm_solve(A, b, c, d, n, x, 2, eps_start, eps_min, tol_center, max_iter)
+    return _fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
+
+
+@jit_inline
+def _fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter):
+    """The body of :func:`fdm_solve`."""
     P = num_pieces(norm)
     # every array in one allocation (a sub-problem takes about ten steps: an
     # allocation per array weighed a few percent of a triangulation)
