@@ -68,7 +68,7 @@ def max_piece_in(u0, u1, z, w, start, stop, norm, alpha):
             # can be the maximal one: the numbers of :func:`_piece` where they are used
             val = _piece_value(u0, u1, norm, i, q, alpha, den)
             if val >= fmax:
-                slope = _piece(u0, u1, z, w, norm, i, q, alpha)[1]
+                slope = _piece_slope(u0, u1, w, norm, i, q, alpha, den, val)
                 if val > fmax or slope > smax:
                     fmax = val
                     smax = slope
@@ -79,7 +79,7 @@ def max_piece_in(u0, u1, z, w, start, stop, norm, alpha):
 
 @jit
 def _piece_value(u0, u1, norm, i, q, alpha, den):
-    """The value of :func:`_piece` (``den``: its depth at ``alpha``, positive)."""
+    """The value of piece ``(i, q)`` at ``alpha`` (``den``: its depth there, positive)."""
     v1 = u0[i, 0] + alpha * u1[i, 0]
     v2 = u0[i, 1] + alpha * u1[i, 1]
     if norm == 2:
@@ -89,23 +89,28 @@ def _piece_value(u0, u1, norm, i, q, alpha, den):
 
 
 @jit
-def _piece(u0, u1, z, w, norm, i, q, alpha):
-    """Value and slope of piece ``(i, q)`` at ``alpha`` (its depth must be positive)."""
-    den = z[i] + alpha * w[i]
-    v1 = u0[i, 0] + alpha * u1[i, 0]
-    v2 = u0[i, 1] + alpha * u1[i, 1]
+def _piece_slope(u0, u1, w, norm, i, q, alpha, den, val):
+    """The slope of piece ``(i, q)`` at ``alpha``, given its depth ``den`` and value ``val`` there."""
     if norm == 2:
+        v1 = u0[i, 0] + alpha * u1[i, 0]
+        v2 = u0[i, 1] + alpha * u1[i, 1]
         nv = math.sqrt(v1 * v1 + v2 * v2)
-        val = nv / den
         if nv > 0.0:
             dnum = (v1 * u1[i, 0] + v2 * u1[i, 1]) / nv
         else:
             dnum = math.sqrt(u1[i, 0] ** 2 + u1[i, 1] ** 2)
     else:
         s1, s2 = piece_signs(norm, q)
-        val = (s1 * v1 + s2 * v2) / den
         dnum = s1 * u1[i, 0] + s2 * u1[i, 1]
-    return val, (dnum - val * w[i]) / den
+    return (dnum - val * w[i]) / den
+
+
+@jit
+def _piece(u0, u1, z, w, norm, i, q, alpha):
+    """Value and slope of piece ``(i, q)`` at ``alpha`` (its depth must be positive)."""
+    den = z[i] + alpha * w[i]
+    val = _piece_value(u0, u1, norm, i, q, alpha, den)
+    return val, _piece_slope(u0, u1, w, norm, i, q, alpha, den, val)
 
 
 @jit
