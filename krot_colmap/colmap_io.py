@@ -340,6 +340,19 @@ def extract(rec: pycolmap.Reconstruction, points2D: dict[int, np.ndarray] | None
     return Extracted(problem, t_model, X_model.reshape(-1, 3), n_points_dropped, n_unused, n_duplicates)
 
 
+def load_model(path: str | Path) -> tuple[pycolmap.Reconstruction, Extracted]:
+    """:func:`read_model` and :func:`extract` of the folder ``path``, the observations
+    taken from its ``images.bin`` arrays (:func:`read_points2D`) where it has them.
+
+    Raises
+    ------
+    ModelError, ProblemError
+        As :func:`read_model` and :func:`extract`.
+    """
+    rec = read_model(path)
+    return rec, extract(rec, read_points2D(path))
+
+
 def apply_solution(
     rec: pycolmap.Reconstruction, problem: Problem, t: np.ndarray, X: np.ndarray
 ) -> pycolmap.Reconstruction:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .align import camera_centers
-from .colmap_io import Extracted, extract, read_model, read_points2D, write_model
+from .colmap_io import Extracted, extract, load_model, write_model
 from .evaluate import error_stats, format_table
 from .problem import Problem
 from .solver import residuals
@@ -522,8 +522,7 @@ def report_model(
             check_output(Path(reference), Path(out), overwrite)
     if step:
         step("reading")
-    rec = read_model(model)
-    ex = extract(rec, read_points2D(model))
+    rec, ex = load_model(model)
     sol = solution_of(ex)
     if step:
         step("statistics")
@@ -539,8 +538,8 @@ def report_model(
     if reference is not None:
         if step:
             step("reading the reference")
-        ref_rec = read_model(reference)
-        ref = solution_of(extract(ref_rec, read_points2D(reference)))
+        ref_rec, ref_ex = load_model(reference)
+        ref = solution_of(ref_ex)
         result["reference"] = str(reference)
         result["reference_stats"] = model_stats(ref, norm)
     if out is None:

@@ -17,10 +17,8 @@ from .bundle import BundleOptions
 from .colmap_io import (
     apply_solution,
     deregister_images,
-    extract,
     finite_model,
-    read_model,
-    read_points2D,
+    load_model,
     write_model,
 )
 from .evaluate import error_stats, format_table
@@ -110,8 +108,7 @@ def solve_model(
     step = step or (lambda name: None)
     step("reading")
     tic = time.perf_counter()
-    rec = read_model(input_dir)
-    ex = extract(rec, read_points2D(input_dir))
+    rec, ex = load_model(input_dir)
     plan = plan_parts(ex, opts.keep_components)
     ex = plan.extracted
     p = ex.problem

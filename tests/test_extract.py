@@ -9,7 +9,7 @@ import pytest
 from conftest import SAMPLES, shared_model
 
 from krot_colmap.arrays import unique_sorted
-from krot_colmap.colmap_io import extract, read_model, read_points2D
+from krot_colmap.colmap_io import ModelError, extract, load_model, read_model, read_points2D
 
 
 def _same(a, b):
@@ -50,6 +50,19 @@ def test_text_models_have_no_table():
     assert read_points2D(SAMPLES / "crane-mast") is None
     assert read_points2D(SAMPLES / "synthetic-small") is None
     assert read_points2D(SAMPLES / "no-such-model") is None
+
+
+@pytest.mark.parametrize("name", ["sacre-coeur", "crane-mast"])
+def test_load_model_is_read_and_extract(name):
+    """Binary (the images.bin arrays) and text (pycolmap's objects) alike."""
+    rec, ex = load_model(SAMPLES / name)
+    assert rec.num_reg_images() == read_model(SAMPLES / name).num_reg_images()
+    _same(ex, extract(read_model(SAMPLES / name)))
+
+
+def test_load_model_reports_a_missing_folder(tmp_path):
+    with pytest.raises(ModelError, match="no such folder"):
+        load_model(tmp_path / "nothing")
 
 
 @pytest.mark.parametrize("n, high", [(0, 1), (1, 5), (1000, 3), (5000, 2**40), (777, 2**62)])
