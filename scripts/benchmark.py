@@ -113,10 +113,9 @@ def _set_threads(n: int) -> None:
 
 
 def _load(path: Path):
-    from krot_colmap.colmap_io import extract, read_model, read_points2D
+    from krot_colmap.colmap_io import load_model
 
-    rec = read_model(path)
-    return rec, extract(rec, read_points2D(path))
+    return load_model(path)
 
 
 def _fingerprint(problem) -> str:
@@ -868,7 +867,12 @@ def build_rows(res, args):
         if one is not None and n_all != "1":
             if one["reached"] and ours["reached"]:
                 ratio = one["time_to_target_s"] / ours["time_to_target_s"]
-                basis = "time to target"
+                # the runs alternate between the thread counts: run i of each is a pair
+                pairs = [a["time_to_target_s"] / b["time_to_target_s"] for a, b in zip(one["detail"], ours["detail"], strict=True)]
+                basis = "time to target" + (
+                    f", median of each; pair by pair {_fmt(min(pairs), 'x')} to {_fmt(max(pairs), 'x')}"
+                    if len(pairs) > 1 else ""
+                )
             else:
                 ratio = one["time_per_sweep_s"] / ours["time_per_sweep_s"]
                 basis = "time per sweep (target not reached)"
