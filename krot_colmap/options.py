@@ -29,8 +29,11 @@ class SolverOptions:
         narrows by 4x (not below ``cert_eps``) until it holds at most this many.
         The min-norm point's cost grows faster than its pieces; on large scenes
         the errors crowd at the max, and a 0.2 % band holds thousands.
-    max_active : hard cap on the pieces in a joint step (the largest are kept);
-        a truncated band lets the pieces just below it stop every step.
+    max_active : hard cap on the pieces in a joint step and in the certificate
+        (the largest are kept); 0, the default, for none.  A truncated band lets
+        the pieces just below it stop every step, and its min-norm point only
+        bounds the certificate's from above: on the Lund (L)-shaped synthetic
+        4,588 pieces lie within ``cert_eps`` of the max after 60 s.
     inexact : the sub-problems of a sweep are solved to an active-set
         tolerance of ``inexact`` times the previous sweep's relative decrease
         of the max error (between 1e-7 and 1e-2): loose while the sweeps make
@@ -66,7 +69,7 @@ class SolverOptions:
     zero_px: float = 1e-7
     joint_eps: float = 2e-3
     band_pieces: int = 600
-    max_active: int = 4000
+    max_active: int = 0
     inexact: float = 0.1
     sweep_window: float = 0.1
     extrapolate: bool = True

@@ -268,7 +268,7 @@ class _Joint:
         while cand.size > self.band_pieces and eps > self.eps_floor:
             eps = max(self.eps_floor, eps / 4.0)
             cand = cand[err[cand] >= f * (1.0 - eps)]
-        if cand.size > self.max_active:
+        if 0 < self.max_active < cand.size:
             cand = cand[np.argsort(err[cand])[::-1][: self.max_active]]
         obs, grad, _ = active_gradients(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm,

@@ -118,6 +118,29 @@ def test_a_small_band_cap_narrows_the_band_and_still_certifies():
     assert obs.size <= max(3, floor) and obs.size < wide
 
 
+def test_max_active_keeps_the_largest_pieces_and_there_is_no_cap_by_default():
+    """A cap keeps the band's largest pieces; without one (the default) the band is
+    whole, and its min-norm point is no longer than the capped band's (its hull holds
+    the capped one)."""
+    from krot_colmap.solver import _Joint
+
+    assert SolverOptions().max_active == 0
+    p = extract(read_model(SAMPLES / "sacre-coeur")).problem
+    t0, X0 = initial_solution(p)
+    res = solve(p, t0, X0)
+    err = residuals(p, res.t, res.X)
+    eps = 8e-3
+    band = np.flatnonzero(err >= float(err.max()) * (1 - eps))
+    cap = band.size // 2
+    assert cap >= 4  # the test means something: the cap drops pieces
+    whole = _Joint(p, 2, 0, SolverOptions(band_pieces=10**6)).min_norm(res.t, res.X, err, eps)
+    capped = _Joint(p, 2, 0, SolverOptions(band_pieces=10**6, max_active=cap)).min_norm(res.t, res.X, err, eps)
+    assert np.array_equal(np.sort(whole[0]), band)
+    largest = band[np.argsort(err[band])[::-1][:cap]]
+    assert np.array_equal(np.sort(capped[0]), np.sort(largest))
+    assert whole[3] <= capped[3] * (1 + 1e-9) + 1e-15
+
+
 @pytest.mark.parametrize("model", ["sacre-coeur", "lund-street"])
 def test_the_nnls_min_norm_path_on_every_band_reaches_the_optimum(model, monkeypatch):
     """Every joint step's min-norm point by block principal pivoting (not only the
