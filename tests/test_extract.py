@@ -56,8 +56,9 @@ def test_text_models_have_no_table():
 def test_load_model_is_read_and_extract(name):
     """Binary (the images.bin arrays) and text (pycolmap's objects) alike."""
     rec, ex = load_model(SAMPLES / name)
-    assert rec.num_reg_images() == read_model(SAMPLES / name).num_reg_images()
-    _same(ex, extract(read_model(SAMPLES / name)))
+    direct = read_model(SAMPLES / name)
+    assert rec.num_reg_images() == direct.num_reg_images()
+    _same(ex, extract(direct))
 
 
 def test_load_model_reports_a_missing_folder(tmp_path):
