@@ -50,7 +50,7 @@ from .kernels.joint import (
     moved_observations,
     moved_observations_scan,
 )
-from .kernels.nnls import CG_STEP, CG_TOL
+from .kernels.nnls import CG_RETRY, CG_STEP, CG_TOL
 from .kernels.residuals import (
     NORM_CODES,
     depths,
@@ -254,8 +254,8 @@ class _Joint:
         ``(obs, grad, weights, ||m||, max error)``.
 
         ``cg_tol`` is the tolerance of the last solve of the large bands' NNLS
-        path (:mod:`.kernels.nnls`): a step passes the looser ``CG_STEP``; its
-        ``||m||`` still bounds the exact one from above.
+        path (:mod:`.kernels.nnls`): a step passes the looser ``CG_STEP`` (or
+        ``CG_RETRY``); its ``||m||`` still bounds the exact one from above.
 
         A band of more than ``band_pieces`` pieces narrows by 4x (not below
         ``cert_eps``) first: the min-norm point's cost grows faster than its
@@ -459,12 +459,14 @@ class _Joint:
 
         ``err`` is updated in place at the observations the step moves (on large
         scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
-        The direction comes from a loose min-norm solve first, and from the exact
-        one where that does not descend.
+        The direction comes from a loose min-norm solve first; where that does not
+        descend, from a tighter one (``CG_RETRY``), and then from the exact one.
         """
         mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP)
-        if not moved and mnorm > tol and self.loose:
-            mnorm, moved = self._step(t, X, err, eps, tol, CG_TOL)
+        for cg_tol in (CG_RETRY, CG_TOL):
+            if moved or mnorm <= tol or not self.loose:
+                break
+            mnorm, moved = self._step(t, X, err, eps, tol, cg_tol)
         return mnorm, moved
 
     def _step(self, t, X, err, eps, tol, cg_tol):

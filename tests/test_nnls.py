@@ -12,7 +12,7 @@ import pytest
 from test_wolfe import _joint_case, _qp_min_norm
 
 from krot_colmap.kernels import joint, wolfe
-from krot_colmap.kernels.nnls import CG_STEP, min_norm_nnls
+from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, min_norm_nnls
 
 
 def _nnls(grad, obs_image, obs_point, init, **kw):
@@ -116,14 +116,16 @@ def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
     assert m_nnls == pytest.approx(m_wolfe, rel=1e-8, abs=1e-13)
 
 
+@pytest.mark.parametrize("cg_tol", [CG_STEP, CG_RETRY])
 @pytest.mark.parametrize("k, n_images, n_points, drift", [(800, 120, 500, 0.3), (1500, 400, 700, 0.2)])
-def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, n_points, drift):
-    """The joint steps' loose last solve (``CG_STEP``) still returns convex weights, so
-    the norm it reports is that of a point of the hull: never below the exact one."""
+def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, n_points, drift, cg_tol):
+    """The joint steps' loose last solves (``CG_STEP``, then ``CG_RETRY``) still return
+    convex weights, so the norm they report is that of a point of the hull: never
+    below the exact one."""
     rng = np.random.default_rng(k)
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
     w, sq, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
-    w_loose, sq_loose, ok_loose = _nnls(grad, obs_image, obs_point, np.zeros(k), cg_tol=CG_STEP)
+    w_loose, sq_loose, ok_loose = _nnls(grad, obs_image, obs_point, np.zeros(k), cg_tol=cg_tol)
     assert ok and ok_loose
     assert np.all(w_loose >= 0.0) and abs(w_loose.sum() - 1.0) < 1e-12
     assert sq_loose == pytest.approx(float(np.sum((V.T @ w_loose) ** 2)), rel=1e-10, abs=1e-16)

@@ -201,3 +201,38 @@ def test_a_screened_joint_step_is_the_full_line_search_step(monkeypatch, screen)
         np.testing.assert_array_equal(t_s, t_full)
         np.testing.assert_array_equal(X_s, X_full)
         np.testing.assert_array_equal(err_s, err_full)
+
+
+@pytest.mark.parametrize(
+    "outcomes, loose, tried",
+    [
+        ([(1e-3, True)], True, ["step"]),  # the loose direction descends
+        ([(1e-3, False), (1e-3, True)], True, ["step", "retry"]),
+        ([(1e-3, False), (1e-3, False), (1e-3, False)], True, ["step", "retry", "tight"]),
+        ([(1e-3, False)], False, ["step"]),  # Wolfe's path: its solve is exact already
+        ([(1e-13, False)], True, ["step"]),  # certified: nothing to retry
+        ([(1e-3, False), (1e-13, False)], True, ["step", "retry"]),
+    ],
+)
+def test_a_step_whose_direction_does_not_descend_retries_tighter(monkeypatch, outcomes, loose, tried):
+    """A joint step tries its loose min-norm solve, then ``CG_RETRY``'s, then the tight
+    one, stopping at the first that moves, certifies, or came from an exact path."""
+    from krot_colmap import solver
+    from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, CG_TOL
+    from krot_colmap.kernels.residuals import NORM_CODES
+
+    names = {CG_STEP: "step", CG_RETRY: "retry", CG_TOL: "tight"}
+    calls = []
+    script = iter(outcomes)
+
+    def fake_step(self, t, X, err, eps, tol, cg_tol):
+        calls.append(names[cg_tol])
+        self.loose = loose and cg_tol > CG_TOL
+        return next(script)
+
+    ex = extract(read_model(SAMPLES / "sacre-coeur"))
+    joint = solver._Joint(ex.problem, NORM_CODES["2"], 0, SolverOptions())
+    monkeypatch.setattr(solver._Joint, "_step", fake_step)
+    out = joint.step(None, None, None, 2e-3, 1e-12)
+    assert calls == tried
+    assert out == outcomes[len(tried) - 1]
