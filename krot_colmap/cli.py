@@ -243,7 +243,7 @@ def _run_solve(args: argparse.Namespace) -> int:
         with _redirect(bar):
             report = solve_model(
                 args.input_model, args.output_dir, opts,
-                progress=bar.sweep if bar else None, step=bar.step if bar else None,
+                progress=bar.sweep if bar else None, step=_interrupts.checked(bar.step if bar else None),
             )  # fmt: skip
     finally:
         if bar is not None:
@@ -319,8 +319,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"krot-colmap: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_FAILURE
     except Exception as exc:  # last resort: still one line, no traceback
-        if _caused_by_interrupt(exc):
-            # Ctrl-C inside a compiled kernel surfaces as a SystemError chained to it
+        if _caused_by_interrupt(exc) or _interrupts.seen:
+            # Ctrl-C inside a compiled kernel surfaces as a SystemError chained to it;
+            # inside a callback of numba's compiler it is swallowed there (see _Interrupts)
             print("krot-colmap: interrupted; nothing was written", file=sys.stderr)
             return EXIT_INTERRUPTED
         print(f"krot-colmap: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -383,6 +384,57 @@ def _compares_with_open3d(args: argparse.Namespace) -> bool:
     return args.command == "report" and args.reference is not None
 
 
+class _Interrupts:
+    """The command's Ctrl-C, seen even where a callback swallowed it.
+
+    A Ctrl-C during numba's compilation (the first run with an empty cache) can
+    land in a ctypes callback of llvmlite, which prints the KeyboardInterrupt as
+    "Exception ignored" with its traceback and drops it; numba then fails with an
+    unrelated error ("no compiled object yet"), and an object the interrupt left
+    half-built prints another one from its destructor.  :meth:`install` records
+    every SIGINT before raising it, and keeps those reports off stderr: the
+    command's own line says it was interrupted.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+
+    def install(self) -> None:
+        """Take SIGINT (unless it is ignored: a run in the background) and the unraisable hook."""
+        import signal
+
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            signal.signal(signal.SIGINT, self._on_sigint)
+        sys.unraisablehook = self._hook(sys.unraisablehook)
+
+    def checked(self, step):
+        """``step`` (or nothing) after raising a Ctrl-C that a callback swallowed: as
+        each step of the command starts, the model's writing among them."""
+
+        def call(*args) -> None:
+            if self.seen:
+                raise KeyboardInterrupt
+            if step is not None:
+                step(*args)
+
+        return call
+
+    def _on_sigint(self, signum, frame) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def _hook(self, previous):
+        def hook(unraisable) -> None:
+            if self.seen or issubclass(unraisable.exc_type, KeyboardInterrupt):
+                return  # the interrupt's echo: the command reports it in one line
+            previous(unraisable)
+
+        return hook
+
+
+_interrupts = _Interrupts()
+
+
 def entrypoint() -> None:
     """``krot-colmap`` and ``python -m krot_colmap``: one command, then the process ends.
 
@@ -402,6 +454,7 @@ def entrypoint() -> None:
     from .open3d_process import prefetched
 
     gc.set_threshold(10_000, 10, 10)
+    _interrupts.install()
     args = build_parser().parse_args()  # a usage error exits here (2), before anything starts
     with prefetched(_compares_with_open3d(args)):
         _numba_without_probes()

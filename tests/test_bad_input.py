@@ -215,3 +215,44 @@ def test_sigint_during_the_solve_leaves_nothing(tmp_path_factory, tmp_path):
     assert errors == ["krot-colmap: interrupted; nothing was written"], rest
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_ctrl_c_that_a_callback_swallowed_still_ends_the_command(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C in a ctypes callback of numba's compiler (a first run) is printed there
+    and dropped, and the compile fails with an unrelated error: the command still
+    reports the interrupt in one line, exits 130 and writes nothing."""
+    from krot_colmap import cli, pipeline
+
+    seen = cli._Interrupts()
+    monkeypatch.setattr(cli, "_interrupts", seen)
+
+    def failing_compile(*args, **kwargs):
+        seen.seen = True  # what the SIGINT handler records before raising
+        raise RuntimeError("no compiled object yet for <Library '_refine_chunked'>")
+
+    monkeypatch.setattr(pipeline, "solve_model", failing_compile)
+    out = tmp_path / "out"
+    assert main(["solve", str(SAMPLES / "sacre-coeur"), str(out), "--quiet"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["krot-colmap: interrupted; nothing was written"]
+    monkeypatch.undo()
+
+    # no error at all after the swallowed interrupt: the next step raises it, before the writing
+    seen = cli._Interrupts()
+    seen.seen = True
+    monkeypatch.setattr(cli, "_interrupts", seen)
+    assert main(["solve", str(SAMPLES / "sacre-coeur"), str(out), "--quiet"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["krot-colmap: interrupted; nothing was written"]
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+    # its echoes (the callback's report, a half-built object's destructor) stay off stderr
+    reports = []
+    hook = cli._Interrupts()._hook(reports.append)
+    ki = type("U", (), {"exc_type": KeyboardInterrupt})()
+    other = type("U", (), {"exc_type": AttributeError})()
+    hook(ki)
+    hook(other)
+    assert reports == [other]  # before an interrupt, other reports pass
+    quiet = cli._Interrupts()
+    quiet.seen = True
+    quiet._hook(reports.append)(other)
+    assert reports == [other]
