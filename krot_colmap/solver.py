@@ -249,13 +249,15 @@ class _Joint:
                 return f
         return float(err.max())
 
-    def min_norm(self, t, X, err, eps, cg_tol=CG_TOL):
+    def min_norm(self, t, X, err, eps, cg_tol=CG_TOL, fallback=True):
         """The certificate's min-norm point on the pieces within ``eps`` of the max:
         ``(obs, grad, weights, ||m||, max error)``.
 
         ``cg_tol`` is the tolerance of the last solve of the large bands' NNLS
         path (:mod:`.kernels.nnls`): a step passes the looser ``CG_STEP`` (or
-        ``CG_RETRY``); its ``||m||`` still bounds the exact one from above.
+        ``CG_RETRY``); its ``||m||`` still bounds the exact one from above.  Without
+        ``fallback`` a failed NNLS path returns ``||m|| = inf`` (:func:`.joint_min_norm`)
+        and keeps the last weights as the next call's warm start.
 
         A band of more than ``band_pieces`` pieces narrows by 4x (not below
         ``cert_eps``) first: the min-norm point's cost grows faster than its
@@ -281,11 +283,13 @@ class _Joint:
             same = self.last_obs[pos] == obs
             init[same] = self.last_weights[pos[same]]
         weights, mnorm = joint_min_norm(
-            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol
+            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol, fallback
         )
         # the loose solve can have answered only on joint_min_norm's NNLS path (a
         # smaller band takes Wolfe's, which cg_tol does not change)
         self.loose = cg_tol > CG_TOL and obs.size >= joint_kernels.NNLS_MIN
+        if not np.isfinite(mnorm):
+            return obs, grad, weights, mnorm, f
         order = np.argsort(obs, kind="stable")
         self.last_obs = obs[order]
         self.last_weights = weights[order]
@@ -460,20 +464,21 @@ class _Joint:
         ``err`` is updated in place at the observations the step moves (on large
         scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
         The direction comes from a loose min-norm solve first; where that does not
-        descend, from a tighter one (``CG_RETRY``), and then from the exact one.
+        descend, from a tighter one (``CG_RETRY``; where its NNLS path fails, not from
+        Wolfe's algorithm), and then from the exact one.
         """
         mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP)
         for cg_tol in (CG_RETRY, CG_TOL):
             if moved or mnorm <= tol or not self.loose:
                 break
-            mnorm, moved = self._step(t, X, err, eps, tol, cg_tol)
+            mnorm, moved = self._step(t, X, err, eps, tol, cg_tol, fallback=cg_tol == CG_TOL)
         return mnorm, moved
 
-    def _step(self, t, X, err, eps, tol, cg_tol):
+    def _step(self, t, X, err, eps, tol, cg_tol, fallback=True):
         """:meth:`step` with the given tolerance of the min-norm point's last solve."""
         p = self.p
-        obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps, cg_tol)
-        if obs.size == 0 or mnorm <= tol:
+        obs, grad, weights, mnorm, f_old = self.min_norm(t, X, err, eps, cg_tol, fallback)
+        if obs.size == 0 or mnorm <= tol or not np.isfinite(mnorm):
             return mnorm, False
         dt, dX = self.dt, self.dX
         self.tag += 1

@@ -100,6 +100,7 @@ def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
     k = 400
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, 40, 160, 0.6)
     assert k >= joint.NNLS_MIN
+    nnls_min = joint.NNLS_MIN
     calls = []
 
     def failing(*args):
@@ -113,6 +114,10 @@ def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
     monkeypatch.setattr(joint, "NNLS_MIN", 10**9)
     w_wolfe, m_wolfe = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k))
     assert np.array_equal(w, w_wolfe) and m == m_wolfe  # Wolfe's answer, bit for bit
+    monkeypatch.setattr(joint, "NNLS_MIN", nnls_min)
+    calls.clear()
+    w_none, m_none = joint.joint_min_norm(obs, grad, obs_image, obs_point, 50 + 5 * k, np.zeros(k), fallback=False)
+    assert calls and m_none == np.inf and not w_none.any()  # no Wolfe without the fallback
     assert m_nnls == pytest.approx(m_wolfe, rel=1e-8, abs=1e-13)
 
 

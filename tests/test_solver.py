@@ -212,11 +212,13 @@ def test_a_screened_joint_step_is_the_full_line_search_step(monkeypatch, screen)
         ([(1e-3, False)], False, ["step"]),  # Wolfe's path: its solve is exact already
         ([(1e-13, False)], True, ["step"]),  # certified: nothing to retry
         ([(1e-3, False), (1e-13, False)], True, ["step", "retry"]),
+        ([(1e-3, False), (np.inf, False), (1e-3, True)], True, ["step", "retry", "tight"]),  # its NNLS failed
     ],
 )
 def test_a_step_whose_direction_does_not_descend_retries_tighter(monkeypatch, outcomes, loose, tried):
     """A joint step tries its loose min-norm solve, then ``CG_RETRY``'s, then the tight
-    one, stopping at the first that moves, certifies, or came from an exact path."""
+    one, stopping at the first that moves, certifies, or came from an exact path; only
+    the loose and the tight solves may fall back to Wolfe's algorithm (its dense factor)."""
     from krot_colmap import solver
     from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, CG_TOL
     from krot_colmap.kernels.residuals import NORM_CODES
@@ -225,8 +227,9 @@ def test_a_step_whose_direction_does_not_descend_retries_tighter(monkeypatch, ou
     calls = []
     script = iter(outcomes)
 
-    def fake_step(self, t, X, err, eps, tol, cg_tol):
+    def fake_step(self, t, X, err, eps, tol, cg_tol, fallback=True):
         calls.append(names[cg_tol])
+        assert fallback == (cg_tol != CG_RETRY)
         self.loose = loose and cg_tol > CG_TOL
         return next(script)
 
