@@ -45,7 +45,7 @@ CG_LOOSE = 1e-8
 CG_STEP = CG_LOOSE
 # Where a step's loose direction does not descend, the step tries again from a
 # solve at CG_RETRY before the tight one.  The loose weights leave some pieces of
-# the band rising (Lund (L)-shaped bands of 4,280-5,091 pieces after 120 s, on the
+# the band rising (Lund (L)-shaped bands of 4,564-5,044 pieces after 120 s, on the
 # nine steps of 60 whose loose direction failed: <m, p_a> down to -3 to -27 times
 # ||m||^2), where CG_RETRY's bring every piece down at 0.70-0.97 times the rate
 # and CG_TOL's at 0.9999-1.0, in 52-113 ms against 149-316 ms.
