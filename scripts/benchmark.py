@@ -11,7 +11,9 @@ paper's start (``paper_init``) and from the default initialisation, 1 thread and
 threads (each after one untimed warm-up solve; the timed runs alternate between the
 two), timed to within 0.1 % of the certified optimum, with the peers (the convex
 bisection of ``tests/reference.py``, GLOMAP's global positioning and pycolmap bundle
-adjustment with rotations held constant) in the same run; a per-sweep profile;
+adjustment with rotations held constant) in the same run; a per-sweep profile; three
+single kernels (a compute-bound loop, the residual evaluation, the Schur system) at 1
+and at all threads, what the machine's other cores give compute- and memory-bound code;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
 model, each in its own child process (peak RSS per size); (4) numba compilation, cold
 and warm CLI runs.  Every comparison is a ratio measured in this run.  Results go to
@@ -211,6 +213,82 @@ def pure_sweep_s(problem, t, X, threads, n=3):
         times.append(time.perf_counter() - tic)
     return float(np.median(times))
 
+
+
+_CHAINS = []
+
+
+def _fma_chains(n_chunks, iters):
+    """A compute-bound parallel loop (four independent multiply-add chains per chunk,
+    no memory traffic), compiled on the first call."""
+    if not _CHAINS:
+        import numba
+
+        @numba.njit(parallel=True, cache=False)
+        def chains(n_chunks, iters):
+            out = np.zeros(n_chunks)
+            for c in numba.prange(n_chunks):
+                a = 1.0 + 1e-9 * c
+                s0 = s1 = s2 = s3 = 0.0
+                for _ in range(iters):
+                    s0 = s0 * 0.999999 + a
+                    s1 = s1 * 0.999998 + a
+                    s2 = s2 * 0.999997 + a
+                    s3 = s3 * 0.999996 + a
+                out[c] = s0 + s1 + s2 + s3
+            return out
+
+        _CHAINS.append(chains)
+    return _CHAINS[0](n_chunks, iters)
+
+
+def kernel_scaling(problem, t, X, threads, reps=5):
+    """What ``threads`` threads gain over one on single kernels, in this run.
+
+    A shared machine's second core does not give memory-bound code what it gives
+    compute-bound code, and how much it gives moves with the neighbours: the
+    solver's ratio is read against these.  Each kernel is timed at both thread
+    counts in alternation (``reps`` each, after one untimed call at each), median.
+
+    Returns
+    -------
+    dict : per kernel ``{"one_s", "all_s", "ratio"}``: a compute-bound loop, the
+    residual evaluation of every observation and the Schur system of the linear
+    solve (both memory-bound kernels of the solver).
+    """
+    from krot_colmap.kernels.linear import schur_system
+    from krot_colmap.kernels.residuals import NORM_CODES, depths, reprojection_errors
+
+    p = problem
+    code = NORM_CODES["2"]
+    err = np.empty(p.n_obs)
+    dep = np.empty(p.n_obs)
+    depths(p.R, p.obs_image, p.obs_point, t, X, dep)
+    weight = 1.0 / np.maximum(np.abs(dep), 1e-12)
+    cam_index = np.arange(p.n_images, dtype=np.int64) - 1  # image 0 fixed
+    kernels = {
+        "compute_bound_loop": lambda n: _fma_chains(2 * threads, 4_000_000),
+        "residuals": lambda n: reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, code, err),
+        "schur_system": lambda n: schur_system(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index,
+            p.n_images - 1, n,
+        ),  # fmt: skip
+    }
+    out = {}
+    for name, fn in kernels.items():
+        times = {1: [], threads: []}
+        for n in (1, threads):
+            _set_threads(n)
+            fn(n)
+        for _ in range(reps):
+            for n in (1, threads):
+                _set_threads(n)
+                tic = time.perf_counter()
+                fn(n)
+                times[n].append(time.perf_counter() - tic)
+        one, many = float(np.median(times[1])), float(np.median(times[threads]))
+        out[name] = {"one_s": one, "all_s": many, "ratio": one / many if many > 0 else None}
+    return out
 
 def _repeat(fn, runs, cheap_s):
     """Run ``fn`` up to ``runs`` times, once only if the first run took over ``cheap_s``."""
@@ -556,6 +634,8 @@ def bench_tower(init_path: Path, model_path: Path, args, out_dir: Path, notes: l
             "time_per_sweep_s": _median([r["time_per_sweep_s"] for r in done]),
             "detail": done,
         }
+    if n_all > 1:
+        out["kernel_scaling"] = kernel_scaling(p, t0, X0, n_all, reps=args.runs + 2)
     # the same start without the global steps: resection-intersection sweeps alone
     r = timed_solve(p, t0, X0, n_all, cap, args.max_sweeps, target, global_steps=0)
     out["paper_init_sweeps_only"] = {
@@ -823,6 +903,16 @@ def _yes(b):
     return "n/a" if b is None else ("yes" if b else "NO")
 
 
+def _kernel_scaling_txt(ks, n_all) -> str:
+    """The threads row's note on single kernels in the same run (:func:`kernel_scaling`)."""
+    if not ks:
+        return ""
+    names = {"compute_bound_loop": "a compute-bound loop", "residuals": "the residual evaluation",
+             "schur_system": "the Schur system"}  # fmt: skip
+    parts = [f"{names.get(k, k)} {_fmt(v['ratio'], 'x')}" for k, v in ks.items()]
+    return f"; single kernels in this run, {n_all} threads vs 1: " + ", ".join(parts)
+
+
 def build_rows(res, args):
     rows = []
     k = res.get("kernel")
@@ -884,7 +974,8 @@ def build_rows(res, args):
                 f"{_fmt(ours.get('pure_sweep_s'), 's')}, "
                 f"{_fmt(one['pure_sweep_s'] / ours['pure_sweep_s'] if ours.get('pure_sweep_s') else None, 'x')}); "
                 f"CPU/wall {_fmt(ours['detail'][0].get('cpu_per_wall'))} vs {_fmt(one['detail'][0].get('cpu_per_wall'))}; "
-                f"load average during the run {res['meta'].get('loads', {}).get('tower', 'n/a')}",
+                f"load average during the run {res['meta'].get('loads', {}).get('tower', 'n/a')}"
+                + _kernel_scaling_txt(tw.get("kernel_scaling"), n_all),
             ))  # fmt: skip
             rows.append(_ratio_row(
                 "Tower from paper_init, 1 thread", one["time_to_target_s"],
@@ -1097,6 +1188,18 @@ def to_markdown(res, rows):
             ["run", "runs", "time to 0.1 %", "reached", "total", "sweeps", "s/sweep", "final max", "certified", "capped"],
             trs,
         ))  # fmt: skip
+        ks = tw.get("kernel_scaling")
+        if ks:
+            lines += [
+                "",
+                "Single kernels at 1 thread and at all threads in this run (alternating, medians): what the "
+                "machine's second core gives compute-bound and memory-bound code here.",
+                "",
+                _md_table(
+                    ["kernel", "1 thread", "all threads", "ratio"],
+                    [[k, _fmt(v["one_s"], "s"), _fmt(v["all_s"], "s"), _fmt(v["ratio"], "x")] for k, v in ks.items()],
+                ),
+            ]
         pf = tw.get("profile", {})
         if "error" not in pf and pf:
             tot = pf["sweep_total"]

@@ -34,6 +34,13 @@ def test_benchmark_quick_writes_json_and_markdown(tmp_path):
     tw = res["tower"]
     assert tw["reference"]["value_px"] > 0 and tw["reference"]["source"]
     assert set(tw["paper_init"]) >= {"1"}
+    # single kernels at 1 and at all threads, where there is more than one
+    scaling = tw.get("kernel_scaling")
+    assert (scaling is None) == (res["meta"]["numba_threads"] == 1)
+    if scaling is not None:
+        assert set(scaling) == {"compute_bound_loop", "residuals", "schur_system"}
+        assert all(v["one_s"] > 0 and v["all_s"] > 0 and v["ratio"] > 0 for v in scaling.values())
+        assert "single kernels in this run" in (out / "benchmark.md").read_text()
     assert "error" not in tw["profile"], tw["profile"]  # it uses private solver API
     assert set(tw["peers"]) == {"convex_bisection", "glomap_positioner", "bundle_adjustment"}
     for name, peer in tw["peers"].items():
