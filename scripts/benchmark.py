@@ -13,7 +13,7 @@ two), timed to within 0.1 % of the certified optimum, with the peers (the convex
 bisection of ``tests/reference.py``, GLOMAP's global positioning and pycolmap bundle
 adjustment with rotations held constant) in the same run; a per-sweep profile; three
 single kernels (a compute-bound loop, the residual evaluation, the Schur system) at 1
-and at all threads, what the machine's other cores give compute- and memory-bound code;
+and at all threads, what the machine's other cores give compute-bound code and the solver's;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
 model, each in its own child process (peak RSS per size); (4) numba compilation, cold
 and warm CLI runs.  Every comparison is a ratio measured in this run.  Results go to
@@ -28,6 +28,7 @@ seeds the cache from a known value (``--reference-source`` says where it came fr
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -214,39 +215,34 @@ def pure_sweep_s(problem, t, X, threads, n=3):
     return float(np.median(times))
 
 
-
-_CHAINS = []
-
-
-def _fma_chains(n_chunks, iters):
+@functools.cache
+def _fma_chains_kernel():
     """A compute-bound parallel loop (four independent multiply-add chains per chunk,
-    no memory traffic), compiled on the first call."""
-    if not _CHAINS:
-        import numba
+    no memory traffic), compiled once, on the first call."""
+    import numba
 
-        @numba.njit(parallel=True, cache=False)
-        def chains(n_chunks, iters):
-            out = np.zeros(n_chunks)
-            for c in numba.prange(n_chunks):
-                a = 1.0 + 1e-9 * c
-                s0 = s1 = s2 = s3 = 0.0
-                for _ in range(iters):
-                    s0 = s0 * 0.999999 + a
-                    s1 = s1 * 0.999998 + a
-                    s2 = s2 * 0.999997 + a
-                    s3 = s3 * 0.999996 + a
-                out[c] = s0 + s1 + s2 + s3
-            return out
+    @numba.njit(parallel=True, cache=False)
+    def chains(n_chunks, iters):
+        out = np.zeros(n_chunks)
+        for c in numba.prange(n_chunks):
+            a = 1.0 + 1e-9 * c
+            s0 = s1 = s2 = s3 = 0.0
+            for _ in range(iters):
+                s0 = s0 * 0.999999 + a
+                s1 = s1 * 0.999998 + a
+                s2 = s2 * 0.999997 + a
+                s3 = s3 * 0.999996 + a
+            out[c] = s0 + s1 + s2 + s3
+        return out
 
-        _CHAINS.append(chains)
-    return _CHAINS[0](n_chunks, iters)
+    return chains
 
 
 def kernel_scaling(problem, t, X, threads, reps=5):
     """What ``threads`` threads gain over one on single kernels, in this run.
 
-    A shared machine's second core does not give memory-bound code what it gives
-    compute-bound code, and how much it gives moves with the neighbours: the
+    A shared machine's second core gives the solver's kernels less than it gives
+    compute-bound code, and how much less moves with the neighbours: the
     solver's ratio is read against these.  Each kernel is timed at both thread
     counts in alternation (``reps`` each, after one untimed call at each), median.
 
@@ -254,7 +250,7 @@ def kernel_scaling(problem, t, X, threads, reps=5):
     -------
     dict : per kernel ``{"one_s", "all_s", "ratio"}``: a compute-bound loop, the
     residual evaluation of every observation and the Schur system of the linear
-    solve (both memory-bound kernels of the solver).
+    solve (two of the solver's kernels over every observation).
     """
     from krot_colmap.kernels.linear import schur_system
     from krot_colmap.kernels.residuals import NORM_CODES, depths, reprojection_errors
@@ -267,7 +263,7 @@ def kernel_scaling(problem, t, X, threads, reps=5):
     weight = 1.0 / np.maximum(np.abs(dep), 1e-12)
     cam_index = np.arange(p.n_images, dtype=np.int64) - 1  # image 0 fixed
     kernels = {
-        "compute_bound_loop": lambda n: _fma_chains(2 * threads, 4_000_000),
+        "compute_bound_loop": lambda n: _fma_chains_kernel()(2 * threads, 4_000_000),
         "residuals": lambda n: reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, code, err),
         "schur_system": lambda n: schur_system(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index,
@@ -289,6 +285,7 @@ def kernel_scaling(problem, t, X, threads, reps=5):
         one, many = float(np.median(times[1])), float(np.median(times[threads]))
         out[name] = {"one_s": one, "all_s": many, "ratio": one / many if many > 0 else None}
     return out
+
 
 def _repeat(fn, runs, cheap_s):
     """Run ``fn`` up to ``runs`` times, once only if the first run took over ``cheap_s``."""
@@ -1193,7 +1190,7 @@ def to_markdown(res, rows):
             lines += [
                 "",
                 "Single kernels at 1 thread and at all threads in this run (alternating, medians): what the "
-                "machine's second core gives compute-bound and memory-bound code here.",
+                "machine's second core gives compute-bound code and the solver's kernels here.",
                 "",
                 _md_table(
                     ["kernel", "1 thread", "all threads", "ratio"],
