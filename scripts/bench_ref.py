@@ -163,3 +163,58 @@ def timed_bisection(arrays, upper, target, time_cap, norm=2, rel_tol=1e-4):
         time_s=reached_at if reached_at is not None else total,
         lo=lo, hi=hi, tests=tests, capped=capped,
     )  # fmt: skip
+
+
+def track_bound(problem, errors, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=400_000, budget_s=300.0):
+    """Prove a solve's max error within ``rel`` of the optimum by a convex lower bound.
+
+    Dropping observations can only lower the minimax optimum, so a level that is
+    infeasible for the whole tracks of some points is a lower bound for the whole
+    problem.  For each ``window`` in turn, the tracks of the points with an error
+    within ``window`` of the max (``errors``, the solve's final errors) go to
+    ``reference.certify_within`` (Clarabel): proven when it certifies a level at or
+    above ``max * (1 - rel)`` infeasible; a wider window is tried where the level is
+    feasible for the narrower one or Clarabel is inconclusive, while the subset has
+    at most ``max_obs`` observations and less than ``budget_s`` seconds are spent
+    (each Clarabel solve is capped at a third of it, so one window's tries at most
+    add ``budget_s``).
+
+    Returns a dict: ``proven`` (True, False where no window proved it, None where
+    no conclusive answer came), ``rel``, ``window``, ``n_points``, ``n_images``,
+    ``n_obs`` (of the last subset tried), ``time_s`` (all tries) and ``tries``.
+    """
+    from krot_colmap.problem import subproblem
+
+    ref = load_reference()
+    p = problem
+    f = float(np.max(errors))
+    point_max = np.full(p.n_points, -np.inf)
+    np.maximum.at(point_max, p.obs_point, errors)
+    out = {"proven": None, "rel": rel, "value_px": f, "tries": []}
+    tic = time.perf_counter()
+    for window in windows:
+        if time.perf_counter() - tic >= budget_s:
+            break
+        keep_point = point_max >= f * (1.0 - window)
+        keep_image = np.zeros(p.n_images, dtype=bool)
+        keep_image[p.obs_image[keep_point[p.obs_point]]] = True
+        sub = subproblem(p, keep_image, keep_point)
+        if sub.n_obs > max_obs:
+            break
+        t0 = time.perf_counter()
+        try:
+            proven = bool(ref.certify_within(
+                sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, f, rel,
+                n_points=sub.n_points, time_limit=budget_s / 3,
+            ))  # fmt: skip
+        except ref.ReferenceSolverError:
+            proven = None
+        out.update(window=window, n_points=sub.n_points, n_images=sub.n_images, n_obs=sub.n_obs)
+        out["tries"].append({"window": window, "n_obs": sub.n_obs, "proven": proven,
+                             "time_s": time.perf_counter() - t0})  # fmt: skip
+        if proven is not None:
+            out["proven"] = proven
+        if proven:
+            break
+    out["time_s"] = time.perf_counter() - tic
+    return out

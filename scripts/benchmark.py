@@ -15,7 +15,9 @@ adjustment with rotations held constant) in the same run; a per-sweep profile; t
 single kernels (a compute-bound loop, the residual evaluation, the Schur system) at 1
 and at all threads, what the machine's other cores give compute-bound code and the solver's;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
-model, each in its own child process (peak RSS per size); (4) numba compilation, cold
+model, each in its own child process (peak RSS per size), each solve's end checked
+against a convex lower bound (Clarabel on the tracks near the max, ``--no-bound``
+skips it); (4) numba compilation, cold
 and warm CLI runs.  Every comparison is a ratio measured in this run.  Results go to
 ``bench_out/benchmark.json`` and ``bench_out/benchmark.md``.
 
@@ -142,12 +144,13 @@ def _errors(problem, t, X):
     }
 
 
-def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **solver_kw):
+def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, keep_errors=False, **solver_kw):
     """Run ``solve`` with a per-sweep clock; it stops itself at ``time_cap`` seconds
     (``time_limit_s``, checked after every sweep and joint step).
 
     Returns a dict: total time, time to ``target`` (first sweep whose max is
-    ``<= target``), sweeps, certified, final max/mean, per-sweep (time, max).
+    ``<= target``), sweeps, certified, final max/mean, per-sweep (time, max), and
+    with ``keep_errors`` the final errors under ``"errors"`` (an array).
     """
     from krot_colmap.options import SolverOptions
     from krot_colmap.solver import solve
@@ -189,6 +192,8 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, **s
         out["target_px"] = target
         out["reached"] = hit is not None
         out["time_to_target_s"] = hit
+    if keep_errors:
+        out["errors"] = res.errors
     return out
 
 
@@ -718,13 +723,16 @@ def _child(spec_json: str) -> None:
     tic = time.perf_counter()
     t0, X0 = initial_solution(problem)
     init_s = time.perf_counter() - tic
-    r = timed_solve(problem, t0, X0, spec["threads"], spec["cap"], spec["max_sweeps"])
+    r = timed_solve(problem, t0, X0, spec["threads"], spec["cap"], spec["max_sweeps"], keep_errors=True)
     r["pure_sweep_s"] = pure_sweep_s(problem, t0, X0, spec["threads"])
     final = r.get("max_px")
     if final is not None:
         r["time_to_final_0.1pct_s"] = next((a for a, b in r["trace"] if b <= final * 1.001), None)
     r.pop("trace")
-    rss = _peak_rss_mb()
+    errors = r.pop("errors")
+    rss = _peak_rss_mb()  # the solve's peak, before Clarabel's
+    if spec.get("bound") and np.all(np.isfinite(errors)):
+        r["convex_bound"] = bench_ref.track_bound(problem, errors, budget_s=spec["bound_cap"])
     res = {
         "name": spec["name"],
         "kind": spec["kind"],
@@ -761,13 +769,15 @@ def bench_scaling(args, data: Path, notes: list[str]):
             threads=_threads_all(),
             cap=args.big_cap if big else args.scaling_cap,
             max_sweeps=args.max_sweeps,
+            bound=not args.no_bound,
+            bound_cap=args.bound_cap,
         )
         print(f"  scaling {spec['name']} ...", flush=True)
         env = dict(os.environ)
         try:
             proc = subprocess.run(
                 [sys.executable, str(Path(__file__).resolve()), "--_child", json.dumps(spec)],
-                capture_output=True, text=True, timeout=spec["cap"] * 2 + 900, env=env,
+                capture_output=True, text=True, timeout=spec["cap"] * 2 + 900 + 2 * spec["bound_cap"], env=env,
             )  # fmt: skip
             line = next((x for x in proc.stdout.splitlines() if x.startswith("RESULT ")), None)
             if line is None:
@@ -791,6 +801,18 @@ def bench_scaling(args, data: Path, notes: list[str]):
             "ratio_largest_second": float(per_obs[-1] / per_obs[-2]),
         }
     return {"rows": rows, "fit": fit}
+
+
+def _bound_txt(row) -> str:
+    """The convex lower bound of a scaling row (:func:`bench_ref.track_bound`) in words."""
+    b = row.get("convex_bound")
+    if not b:
+        return "—"
+    if b["proven"] is None:
+        return f"inconclusive ({_fmt(b['time_s'], 's')})"
+    word = "proven" if b["proven"] else "not proven"
+    return (f"{word}: the tracks of {b['n_points']} points within {b['window']:.0%} of the max "
+            f"({b['n_obs']} obs), {_fmt(b['time_s'], 's')}")
 
 
 def _rss_txt(row) -> str:
@@ -1071,7 +1093,7 @@ def build_rows(res, args):
                 PAPER_LUND_L_SEQ_S, "paper 5,880 s (seq.)", "< 60 s, < 2 GB, certified", _yes(ok),
                 ratio=PAPER_LUND_L_SEQ_S / total,
                 note=f"single run; {big['n_obs']} obs; {big['sweeps']} sweeps, certified {big.get('certified')}, "
-                f"capped {big['capped']}",
+                f"capped {big['capped']}; within 0.1 % of the optimum by a convex lower bound: {_bound_txt(big)}",
             ))  # fmt: skip
         fit = sc.get("fit")
         if fit:
@@ -1243,17 +1265,21 @@ def to_markdown(res, rows):
         srs = []
         for r in sc["rows"]:
             if "error" in r:
-                srs.append([r["name"], "error", r["error"][:100]] + [""] * 10)
+                srs.append([r["name"], "error", r["error"][:100]] + [""] * 11)
                 continue
             srs.append([r["name"], r["n_obs"], r["n_images"], r["n_points"], _fmt(r["mean_track"]),
                         _fmt(r["init_s"], "s"), _fmt(r["time_s"], "s"), r["sweeps"], _fmt(r["median_sweep_s"], "s"),
                         _fmt(r.get("pure_sweep_s"), "s"), r.get("certified"), _fmt(r.get("max_px"), "px"),
-                        _rss_txt(r)])  # fmt: skip
+                        _rss_txt(r), _bound_txt(r)])  # fmt: skip
         lines.append(_md_table(
             ["scene", "obs", "images", "points", "track", "init", "solve", "sweeps", "median s/sweep (with joint steps)",
-             "plain sweep", "certified", "final max", "peak RSS"],
+             "plain sweep", "certified", "final max", "peak RSS", "within 0.1 % of the optimum (convex bound)"],
             srs,
         ))  # fmt: skip
+        lines += ["", "The convex bound drops every observation but the whole tracks of the points with an error near "
+                  "the final max (a relaxation: its optimum is at most the problem's), and Clarabel certifies a level "
+                  "at or above 0.999 x the max infeasible for them: a proof, not the stationarity test, that the "
+                  "solve ended within 0.1 % of the optimum."]  # fmt: skip
         fit = sc.get("fit")
         if fit:
             lines += ["", f"Linear fit of median sweep time vs observations (synthetic): slope "
@@ -1311,6 +1337,9 @@ def parse_args(argv=None):
     ap.add_argument("--scaling-cap", type=float, default=180.0, help="seconds per scaling solve")
     ap.add_argument("--big-cap", type=float, default=300.0, help="seconds for the 1,208-image scaling solve")
     ap.add_argument("--sizes", help="scaling scenes to run (names, comma separated)")
+    ap.add_argument("--no-bound", action="store_true", help="skip the convex lower bound of each scaling solve")
+    ap.add_argument("--bound-cap", type=float, default=300.0,
+                    help="seconds for the convex lower bound of one scaling solve (Clarabel on the near-max tracks)")
     ap.add_argument("--rebuild", action="store_true", help="only rewrite the tables from OUT/benchmark.json")
     ap.add_argument("--_child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -1321,6 +1350,7 @@ def parse_args(argv=None):
         args.scaling_cap = min(args.scaling_cap, 20.0)
         args.big_cap = min(args.big_cap, 20.0)
         args.kernel_sample = min(args.kernel_sample, 10)
+        args.bound_cap = min(args.bound_cap, 30.0)
     return args
 
 

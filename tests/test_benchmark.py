@@ -48,6 +48,8 @@ def test_benchmark_quick_writes_json_and_markdown(tmp_path):
         assert peer["time_s"] > 0
     rows = res["scaling"]["rows"]
     assert rows and rows[0]["n_obs"] > 0 and rows[0]["peak_rss_mb"] > 0
+    # a certified solve of the tiny scene is proven within 0.1 % of the optimum
+    assert rows[0]["certified"] and rows[0]["convex_bound"]["proven"] is True
     assert all({"item", "figure", "baseline", "ratio", "target", "met"} <= set(r) for r in res["summary"])
     assert any(r["target"] != "—" for r in res["summary"])
 
@@ -56,6 +58,7 @@ def test_benchmark_quick_writes_json_and_markdown(tmp_path):
                     "## Scaling", "## Numba compilation", "## Notes"):  # fmt: skip
         assert heading in md, heading
     assert "| item | figure | baseline | ratio | target | met | notes |" in md
+    assert "within 0.1 % of the optimum (convex bound)" in md and "proven: the tracks of" in md
     assert str(ROOT) not in md  # no absolute paths of this machine
 
 
@@ -75,3 +78,26 @@ def test_reference_cache_is_seeded_and_reused(tmp_path):
     assert again.returncode == 0, again.stderr[-2000:]
     ref = json.loads((out / "benchmark.json").read_text())["tower"]["reference"]
     assert ref["cached"] and ref["source"] == "test value"
+
+
+def test_track_bound_proves_the_optimum_and_refuses_the_start():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import bench_ref
+        import bench_synth
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    from krot_colmap.init import initial_solution
+    from krot_colmap.options import SolverOptions
+    from krot_colmap.solver import residuals, solve
+
+    problem, _, _ = bench_synth.synthetic_problem(8, 400, 5.0, seed=0)
+    t0, X0 = initial_solution(problem)
+    start = residuals(problem, t0, X0)
+    res = solve(problem, t0, X0, SolverOptions(norm="2"))
+    assert res.certified and res.errors.max() < 0.99 * start.max()
+    at_start = bench_ref.track_bound(problem, start)
+    assert at_start["proven"] is False  # every window's level is feasible: the start is not optimal
+    assert [t["window"] for t in at_start["tries"]] == [0.01, 0.05, 0.2]
+    done = bench_ref.track_bound(problem, res.errors)
+    assert done["proven"] is True and done["n_obs"] < problem.n_obs
