@@ -85,6 +85,7 @@ def test_track_bound_proves_the_optimum_and_refuses_the_start():
     try:
         import bench_ref
         import bench_synth
+        import benchmark
     finally:
         sys.path.remove(str(ROOT / "scripts"))
     from krot_colmap.init import initial_solution
@@ -101,3 +102,8 @@ def test_track_bound_proves_the_optimum_and_refuses_the_start():
     assert [t["window"] for t in at_start["tries"]] == [0.01, 0.05, 0.2]
     done = bench_ref.track_bound(problem, res.errors)
     assert done["proven"] is True and done["n_obs"] < problem.n_obs
+    # the scaling table's words for each answer
+    assert benchmark._bound_txt({"convex_bound": done}).startswith("proven: the tracks of ")
+    assert benchmark._bound_txt({"convex_bound": at_start}).startswith("not proven: the tracks of ")
+    assert benchmark._bound_txt({"convex_bound": {**done, "proven": None}}).startswith("inconclusive")
+    assert benchmark._bound_txt({}) == "—"
