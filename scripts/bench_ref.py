@@ -183,19 +183,19 @@ def track_bound(problem, errors, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=40
     no conclusive answer came), ``rel``, ``window``, ``n_points``, ``n_images``,
     ``n_obs`` (of the last subset tried), ``time_s`` (all tries) and ``tries``.
     """
+    from krot_colmap.kernels.subproblems import points_near
     from krot_colmap.problem import subproblem
 
     ref = load_reference()
     p = problem
     f = float(np.max(errors))
-    point_max = np.full(p.n_points, -np.inf)
-    np.maximum.at(point_max, p.obs_point, errors)
     out = {"proven": None, "rel": rel, "value_px": f, "tries": []}
     tic = time.perf_counter()
     for window in windows:
         if time.perf_counter() - tic >= budget_s:
             break
-        keep_point = point_max >= f * (1.0 - window)
+        keep_point = np.zeros(p.n_points, dtype=bool)
+        keep_point[points_near(errors, p.pt_ptr, p.pt_obs, f * (1.0 - window), True)] = True
         keep_image = np.zeros(p.n_images, dtype=bool)
         keep_image[p.obs_image[keep_point[p.obs_point]]] = True
         sub = subproblem(p, keep_image, keep_point)

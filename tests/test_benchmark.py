@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -81,13 +83,8 @@ def test_reference_cache_is_seeded_and_reused(tmp_path):
 
 
 def test_track_bound_proves_the_optimum_and_refuses_the_start():
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        import bench_ref
-        import bench_synth
-        import benchmark
-    finally:
-        sys.path.remove(str(ROOT / "scripts"))
+    benchmark = load_script("benchmark")
+    bench_ref, bench_synth = benchmark.bench_ref, benchmark.bench_synth
     from krot_colmap.init import initial_solution
     from krot_colmap.options import SolverOptions
     from krot_colmap.solver import residuals, solve
