@@ -18,7 +18,10 @@ and at all threads, what the machine's other cores give compute-bound code and t
 model, each in its own child process (peak RSS per size), each solve's end checked
 against a convex lower bound (Clarabel on the tracks near the max, ``--no-bound``
 skips it); (4) numba compilation, cold
-and warm CLI runs.  Every comparison is a ratio measured in this run.  Results go to
+and warm CLI runs.  Before each section and at the end, a machine probe times three
+single-thread loops (multiply-adds, a dense LU, a memory stream): a shared machine's
+speed moves with its neighbours, and the probes show how fast it was for each
+section.  Every comparison is a ratio measured in this run.  Results go to
 ``bench_out/benchmark.json`` and ``bench_out/benchmark.md``.
 
 Shared data is looked up relative to the repository (``../shared/data``); ``--data``
@@ -241,6 +244,74 @@ def _fma_chains_kernel():
         return out
 
     return chains
+
+
+# the machine probe's sizes: a dense solve of this order (single-threaded BLAS, as
+# the solver's), and a sum over this many float64 (32 MB, more than the caches)
+PROBE_DENSE_N = 1200
+PROBE_STREAM_N = 4_000_000
+# probes whose speeds differ by more than this factor get a note: the machine
+# changed speed during the run, and figures from different sections compare less
+PROBE_SPREAD = 1.25
+PROBE_LABELS = {"fma_ns": "multiply-add time", "dense_gflops": "dense LU speed", "stream_gbs": "memory stream speed"}
+
+
+def machine_probe(reps=3):
+    """How fast this machine is right now, on one thread: three short timings.
+
+    Timings on a shared machine move with its neighbours (the same solver has read
+    Tower 1.75x slower on another day here); the benchmark probes before every
+    section and at the end, so a reader can tell a slow hour from a slower release.
+
+    Returns
+    -------
+    dict : ``fma_ns`` (nanoseconds per multiply-add of four independent chains,
+    :func:`_fma_chains_kernel` on one thread), ``dense_gflops`` (an LU solve of
+    order ``PROBE_DENSE_N``), ``stream_gbs`` (a sum over ``PROBE_STREAM_N``
+    float64), each the best of ``reps`` (the least disturbed), and the load average.
+    """
+    threads = _threads_all()
+    _set_threads(1)
+    iters = 2_000_000
+    chains = _fma_chains_kernel()
+    chains(1, 1_000)  # compiled on the first call
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((PROBE_DENSE_N, PROBE_DENSE_N)) + PROBE_DENSE_N * np.eye(PROBE_DENSE_N)
+    b = rng.standard_normal(PROBE_DENSE_N)
+    big = np.ones(PROBE_STREAM_N)
+    fma, dense, stream = [], [], []
+    for _ in range(reps):
+        tic = time.perf_counter()
+        chains(1, iters)
+        fma.append((time.perf_counter() - tic) / (4 * iters))
+        tic = time.perf_counter()
+        np.linalg.solve(a, b)
+        dense.append(time.perf_counter() - tic)
+        tic = time.perf_counter()
+        big.sum()
+        stream.append(time.perf_counter() - tic)
+    _set_threads(threads)
+    return {
+        "fma_ns": min(fma) * 1e9,
+        "dense_gflops": (2.0 / 3.0) * PROBE_DENSE_N**3 / min(dense) / 1e9,
+        "stream_gbs": 8.0 * PROBE_STREAM_N / min(stream) / 1e9,
+        "load": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+    }
+
+
+def probe_spread(probes):
+    """``(key, slowest / fastest)`` of the probe figure that moved most, or None for fewer than two."""
+    if len(probes) < 2:
+        return None
+    spreads = {}
+    for key in ("fma_ns", "dense_gflops", "stream_gbs"):
+        vals = [p[key] for p in probes.values() if p.get(key)]
+        if len(vals) >= 2:
+            spreads[key] = max(vals) / min(vals)
+    if not spreads:
+        return None
+    key = max(spreads, key=spreads.get)
+    return key, spreads[key]
 
 
 def kernel_scaling(problem, t, X, threads, reps=5):
@@ -1300,9 +1371,33 @@ def to_markdown(res, rows):
                      f"{cp.get('note', '')}")  # fmt: skip
     else:
         lines.append(f"not run: {cp.get('error') if cp else 'skipped'}")
+    lines += _machine_md(m.get("probes"))
     lines += ["", "## Notes", ""]
     lines += [f"- {n}" for n in res["notes"]] or ["- none"]
     return "\n".join(lines) + "\n"
+
+
+def _machine_md(probes):
+    """The Markdown section of the machine probes (:func:`machine_probe`), before each section and at the end."""
+    lines = ["", "## Machine", ""]
+    if not probes:
+        return lines + ["not probed"]
+    lines += [
+        "Three single-thread timings before each section and at the end (best of 3 each): how fast the "
+        "machine was at that moment. A shared machine's speed moves with its neighbours, so figures from "
+        "sections whose probes differ compare less well than the ratios measured within one section.",
+        "",
+        _md_table(
+            ["before", "multiply-add (ns)", f"dense LU n={PROBE_DENSE_N} (GFlop/s)", "sum of 32 MB (GB/s)", "load average"],
+            [[name, _fmt(p["fma_ns"], digits=3), _fmt(p["dense_gflops"], digits=3), _fmt(p["stream_gbs"], digits=3),
+              p["load"]] for name, p in probes.items()],
+        ),  # fmt: skip
+    ]
+    spread = probe_spread(probes)
+    if spread is not None:
+        lines += ["", f"Largest spread: the {PROBE_LABELS[spread[0]]}, {spread[1]:.2f}x between the slowest and the "
+                  "fastest probe."]
+    return lines
 
 
 def args_cap_text(res):
@@ -1411,6 +1506,7 @@ def main(argv=None) -> int:
             return
         print(f"[{time.perf_counter() - t_start:7.1f} s] {name} ...", flush=True)
         res["meta"].setdefault("loads", {})[name] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+        res["meta"].setdefault("probes", {})[name] = machine_probe()
         try:
             res[name] = fn()
         except Exception as exc:
@@ -1422,6 +1518,13 @@ def main(argv=None) -> int:
     section("tower", lambda: bench_tower(init_model, ref_model, args, out_dir, notes))
     section("scaling", lambda: bench_scaling(args, args.data, notes))
     section("compile", lambda: bench_compile(args, notes))
+    res["meta"].setdefault("probes", {})["end"] = machine_probe()
+    spread = probe_spread(res["meta"]["probes"])
+    if spread is not None and spread[1] > PROBE_SPREAD:
+        notes.append(
+            f"the machine changed speed during the run: its probe's {PROBE_LABELS[spread[0]]} moved "
+            f"{spread[1]:.2f}x between sections (## Machine); figures from different sections compare less well than ratios within one"
+        )
     rows = _write(res, args, out_dir, t_start, partial=False)
     print()
     print_table(rows)

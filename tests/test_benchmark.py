@@ -55,9 +55,15 @@ def test_benchmark_quick_writes_json_and_markdown(tmp_path):
     assert all({"item", "figure", "baseline", "ratio", "target", "met"} <= set(r) for r in res["summary"])
     assert any(r["target"] != "—" for r in res["summary"])
 
+    # the machine was probed before each section and at the end
+    probes = res["meta"]["probes"]
+    assert list(probes) == ["kernel", "tower", "scaling", "end"]
+    for p in probes.values():
+        assert p["fma_ns"] > 0 and p["dense_gflops"] > 0 and p["stream_gbs"] > 0 and p["load"]
+
     md = (out / "benchmark.md").read_text()
     for heading in ("# krot_colmap benchmark", "## Summary", "## Triangulation kernel", "## Tower solve",
-                    "## Scaling", "## Numba compilation", "## Notes"):  # fmt: skip
+                    "## Scaling", "## Numba compilation", "## Machine", "## Notes"):  # fmt: skip
         assert heading in md, heading
     assert "| item | figure | baseline | ratio | target | met | notes |" in md
     assert "within 0.1 % of the optimum (convex bound)" in md and "proven: the tracks of" in md
@@ -104,3 +110,18 @@ def test_track_bound_proves_the_optimum_and_refuses_the_start():
     assert benchmark._bound_txt({"convex_bound": at_start}).startswith("not proven: the tracks of ")
     assert benchmark._bound_txt({"convex_bound": {**done, "proven": None}}).startswith("inconclusive")
     assert benchmark._bound_txt({}) == "—"
+
+
+def test_probe_spread_names_the_figure_that_moved_most():
+    bench = load_script("benchmark")
+    assert bench.probe_spread({"kernel": {"fma_ns": 1.0, "dense_gflops": 10.0, "stream_gbs": 5.0}}) is None
+    probes = {
+        "kernel": {"fma_ns": 1.0, "dense_gflops": 10.0, "stream_gbs": 5.0},
+        "end": {"fma_ns": 1.1, "dense_gflops": 4.0, "stream_gbs": 5.5},
+    }
+    key, spread = bench.probe_spread(probes)
+    assert key == "dense_gflops" and abs(spread - 2.5) < 1e-12
+    md = "\n".join(bench._machine_md(probes | {"end": {**probes["end"], "load": "1.00 0.50 0.20"},
+                                                "kernel": {**probes["kernel"], "load": "0.10 0.10 0.10"}}))
+    assert "## Machine" in md and "| kernel | 1 | 10.0 | 5 | 0.10 0.10 0.10 |" in md
+    assert "Largest spread: the dense LU speed, 2.50x" in md
