@@ -108,6 +108,11 @@ def _rel(path: Path) -> str:
         return str(path)
 
 
+def _loadavg() -> str:
+    """The 1, 5 and 15 minute load averages, as text."""
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def _threads_all() -> int:
     import numba
 
@@ -295,7 +300,7 @@ def machine_probe(reps=3):
         "fma_ns": min(fma) * 1e9,
         "dense_gflops": (2.0 / 3.0) * PROBE_DENSE_N**3 / min(dense) / 1e9,
         "stream_gbs": 8.0 * PROBE_STREAM_N / min(stream) / 1e9,
-        "load": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+        "load": _loadavg(),
     }
 
 
@@ -304,7 +309,7 @@ def probe_spread(probes):
     if len(probes) < 2:
         return None
     spreads = {}
-    for key in ("fma_ns", "dense_gflops", "stream_gbs"):
+    for key in PROBE_LABELS:
         vals = [p[key] for p in probes.values() if p.get(key)]
         if len(vals) >= 2:
             spreads[key] = max(vals) / min(vals)
@@ -1388,7 +1393,7 @@ def _machine_md(probes):
         "sections whose probes differ compare less well than the ratios measured within one section.",
         "",
         _md_table(
-            ["before", "multiply-add (ns)", f"dense LU n={PROBE_DENSE_N} (GFlop/s)", "sum of 32 MB (GB/s)", "load average"],
+            ["before", "multiply-add (ns)", f"dense LU n={PROBE_DENSE_N} (GFlop/s)", f"sum of {8 * PROBE_STREAM_N // 10**6} MB (GB/s)", "load average"],
             [[name, _fmt(p["fma_ns"], digits=3), _fmt(p["dense_gflops"], digits=3), _fmt(p["stream_gbs"], digits=3),
               p["load"]] for name, p in probes.items()],
         ),  # fmt: skip
@@ -1475,7 +1480,7 @@ def main(argv=None) -> int:
             "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
             "cpus": os.cpu_count(),
             "cpu": platform.processor() or platform.machine(),
-            "load_start": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+            "load_start": _loadavg(),
             "numba_threads": int(numba.config.NUMBA_NUM_THREADS),
             "python": platform.python_version(),
             "numba": numba.__version__,
@@ -1505,7 +1510,7 @@ def main(argv=None) -> int:
         if name not in sections:
             return
         print(f"[{time.perf_counter() - t_start:7.1f} s] {name} ...", flush=True)
-        res["meta"].setdefault("loads", {})[name] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+        res["meta"].setdefault("loads", {})[name] = _loadavg()
         res["meta"].setdefault("probes", {})[name] = machine_probe()
         try:
             res[name] = fn()
@@ -1535,7 +1540,7 @@ def main(argv=None) -> int:
 
 def _write(res, args, out_dir, t_start, partial):
     res["meta"]["total_s"] = time.perf_counter() - t_start
-    res["meta"]["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    res["meta"]["load_end"] = _loadavg()
     res["meta"]["partial"] = partial
     rows = build_rows(res, args)
     res["summary"] = rows
