@@ -50,7 +50,7 @@ from .kernels.joint import (
     moved_observations,
     moved_observations_scan,
 )
-from .kernels.nnls import CG_RETRY, CG_STEP, CG_TOL
+from .kernels.nnls import CG_RETRY, CG_STEP, CG_TOL, group_images
 from .kernels.residuals import (
     NORM_CODES,
     depths,
@@ -221,6 +221,7 @@ class _Joint:
         self.unevaluated = 0  # moved observations they left
         self.references = 0
         self.loose = False  # the last min-norm point came from a loose solve
+        self.image_group = None  # of the tight min-norm solves' deflation (kernels/nnls.py)
 
     def band(self, err, eps):
         """``(f, obs)``: the max error and the sorted observations with ``err >= f (1 - eps)``,
@@ -282,8 +283,10 @@ class _Joint:
             pos = np.minimum(np.searchsorted(self.last_obs, obs), self.last_obs.size - 1)
             same = self.last_obs[pos] == obs
             init[same] = self.last_weights[pos[same]]
+        if self.image_group is None:  # the images near each other, once (they move little)
+            self.image_group = group_images(-np.einsum("nji,nj->ni", p.R, t))
         weights, mnorm = joint_min_norm(
-            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol, fallback
+            obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol, fallback, self.image_group
         )
         # the loose solve can have answered only on joint_min_norm's NNLS path (a
         # smaller band takes Wolfe's, which cg_tol does not change)

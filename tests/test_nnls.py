@@ -12,7 +12,7 @@ import pytest
 from test_wolfe import _joint_case, _qp_min_norm
 
 from krot_colmap.kernels import joint, wolfe
-from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, min_norm_nnls
+from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, CG_TOL, group_images, min_norm_nnls
 
 
 def _nnls(grad, obs_image, obs_point, init, **kw):
@@ -136,3 +136,41 @@ def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, 
     assert sq_loose == pytest.approx(float(np.sum((V.T @ w_loose) ** 2)), rel=1e-10, abs=1e-16)
     assert sq_loose >= sq * (1 - 1e-12)
     assert sq_loose == pytest.approx(sq, rel=1e-3)
+
+
+@pytest.mark.parametrize("cg_tol", [CG_RETRY, CG_TOL])
+@pytest.mark.parametrize("k, n_images, n_points, drift", [(800, 120, 500, 0.3), (1500, 400, 700, 0.2)])
+def test_deflated_tight_solves_give_the_same_point(k, n_images, n_points, drift, cg_tol):
+    """The tight solves deflated by groups of images (from a warm start, as a joint
+    step's) reach the undeflated point: the same norm and the optimality conditions."""
+    rng = np.random.default_rng(k + 7)
+    obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
+    w_ref, sq_ref, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
+    assert ok
+    init = w_ref * rng.uniform(0.8, 1.2, k)
+    _, img = np.unique(obs_image, return_inverse=True)
+    for n_groups in (1, 8, 32):
+        group = rng.integers(0, n_groups, img.max() + 1)[img]  # groups of images
+        w, sq, ok = _nnls(grad, obs_image, obs_point, init, cg_tol=cg_tol, group=group)
+        assert ok
+        assert np.all(w >= 0.0) and abs(w.sum() - 1.0) < 1e-12
+        assert sq == pytest.approx(float(np.sum((V.T @ w) ** 2)), rel=1e-10, abs=1e-16)
+        assert sq >= sq_ref * (1 - 1e-9) - 1e-16  # a point of the hull
+        if cg_tol == CG_TOL:
+            assert sq == pytest.approx(sq_ref, rel=1e-9, abs=1e-15)
+            assert _kkt_gap(V, w) < 1e-10
+
+
+def test_group_images_splits_neighbours_in_space():
+    rng = np.random.default_rng(3)
+    angles = rng.permutation(np.linspace(0.0, 2 * np.pi, 64, endpoint=False))  # a ring, shuffled
+    centres = np.stack([4 * np.cos(angles), rng.uniform(-0.1, 0.1, 64), 4 * np.sin(angles)], axis=1)
+    label = group_images(centres, 8)
+    assert label.shape == (64,) and label.dtype == np.int64
+    assert np.array_equal(np.bincount(label), np.full(8, 8))  # median cuts: equal parts
+    for g in range(8):  # each group an arc of the ring: 8 consecutive angles
+        a = np.sort(angles[label == g])
+        gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
+        assert np.sum(gaps > 1.5 * 2 * np.pi / 64) == 1
+    assert np.array_equal(group_images(centres[:1], 8), [0])
+    assert np.array_equal(group_images(centres, 1), np.zeros(64, dtype=np.int64))

@@ -118,6 +118,7 @@ FACTOR_MIN = 64
 # 46-66 ms against 78-131 ms; those that do not belong leave in the first minor cycle)
 NEW_WEIGHT = 1e-3
 _NO_FACTOR = np.empty((0, 0))
+_NO_GROUPS = np.empty(0, dtype=np.int64)
 
 
 def _corral_factor(grad, img, pt, corral):
@@ -155,7 +156,8 @@ def _prune(grad, img, pt, corral, low):
     return corral, low
 
 
-def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, cg_tol=CG_TOL, fallback=True):
+def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, cg_tol=CG_TOL, fallback=True,
+                   image_group=None):  # fmt: skip
     """Min-norm point of the hull of sparse joint gradients (no Gram matrix is formed).
 
     Parameters
@@ -168,6 +170,8 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, cg_tol=CG_TO
     fallback : bool, Wolfe's algorithm where the NNLS path fails.  Its dense factor
         takes ``8 K^2`` bytes: a band of 5,010 pieces added 650 MB to a Lund
         (L)-shaped solve's peak and took 8 s.
+    image_group : (n_images,) int64 group of each image (:func:`.nnls.group_images`):
+        the NNLS path's tight solves are deflated by them; None for no deflation.
 
     Returns
     -------
@@ -176,7 +180,8 @@ def joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, cg_tol=CG_TO
         ``inf`` (and zero weights) where the NNLS path failed without ``fallback``.
     """
     if obs.size >= NNLS_MIN:
-        weights, sq, ok = _joint_nnls(obs, grad, obs_image, obs_point, init, cg_tol)
+        groups = _NO_GROUPS if image_group is None else image_group
+        weights, sq, ok = _joint_nnls(obs, grad, obs_image, obs_point, init, cg_tol, groups)
         if ok:
             return weights, math.sqrt(max(sq, 0.0))
         if not fallback:
@@ -231,11 +236,14 @@ def _joint_min_norm(obs, grad, obs_image, obs_point, max_iter, init, factor):
 
 
 @jit
-def _joint_nnls(obs, grad, obs_image, obs_point, init, cg_tol):
+def _joint_nnls(obs, grad, obs_image, obs_point, init, cg_tol, image_group):
     """:func:`joint_min_norm`'s non-negative least-squares path: ``(weights, sq, ok)``."""
     img, pt, n_img, n_pt = _compact_ids(obs, obs_image, obs_point)
     weights = np.empty(obs.shape[0])
-    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol)
+    group = np.empty(obs.shape[0] if image_group.shape[0] > 0 else 0, dtype=np.int64)
+    for a in range(group.shape[0]):
+        group[a] = image_group[obs_image[obs[a]]]
+    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group)
     return weights, sq, ok
 
 

@@ -19,6 +19,11 @@ dense factor (``O(K^2)`` memory, ``O(K^3)`` to build, ``O(K^2)`` per update).  T
 bands of large scenes hold 1,000-3,000 pieces nearly all in the support, where
 the two to six exchanges this takes cost a fraction of the dense factor.
 
+The tight solves (the certificate's, and a step's retries) are deflated: their
+start's weights, split by groups of images near each other in space, span the
+slow part of their error, which is solved exactly on that span while conjugate
+gradients work on the rest (``DEFLATE_GROUPS``).
+
 The result is checked, not trusted: the weights returned satisfy the
 optimality conditions with the residuals recomputed from them, or the call
 reports failure and the caller uses Wolfe's algorithm.
@@ -50,6 +55,16 @@ CG_STEP = CG_LOOSE
 # ||m||^2), where CG_RETRY's bring every piece down at 0.70-0.97 times the rate
 # and CG_TOL's at 0.9999-1.0, in 52-113 ms against 149-316 ms.
 CG_RETRY = 1e-10
+# The tight solves (below CG_LOOSE) are deflated (Saad et al., 2000): conjugate
+# gradients run orthogonal to the span of the start's weights split by groups of
+# images (near each other in space, :func:`group_images`), and that span is solved
+# exactly.  The start comes from the loose solve or the last step, and its errors
+# left are smooth modulations of those weights across the scene, the normal
+# matrix's smallest eigenvalues, which undeflated conjugate gradients converge on
+# slowest (Lund (L)-shaped bands of 4,742-4,777 pieces after 200 s: 1,256-1,406
+# iterations to 1e-10 from the last step's weights, 489-598 with 8 groups;
+# 1,971-2,000 to 1e-13, 1,161-1,172)
+DEFLATE_GROUPS = 8
 MAX_PIVOTS = 60  # exchanges of the free set before giving up (to Wolfe)
 BACKUP = 3  # full exchanges allowed without fewer violations before single ones
 
@@ -84,11 +99,57 @@ def _gather(g, oi, op, r, x):
 
 
 @jit_reassoc
-def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
+def _small_cholesky(E, m):
+    """In place lower Cholesky factor of the ``m x m`` top left of ``E``; a pivot not
+    clearly positive (an empty or dependent group) gets its row and column zeroed
+    and a unit diagonal.  Returns the mask of the columns kept."""
+    keep = np.ones(m, dtype=np.bool_)
+    for j in range(m):
+        d = E[j, j]
+        for k in range(j):
+            d -= E[j, k] * E[j, k]
+        if not d > 1e-12 * max(E[j, j], 1e-300):
+            keep[j] = False
+            for k in range(m):
+                E[j, k] = 0.0
+            E[j, j] = 1.0
+            for i in range(j + 1, m):
+                E[i, j] = 0.0
+            continue
+        E[j, j] = np.sqrt(d)
+        for i in range(j + 1, m):
+            v = E[i, j]
+            for k in range(j):
+                v -= E[i, k] * E[j, k]
+            E[i, j] = v / E[j, j]
+    return keep
+
+
+@jit_reassoc
+def _small_solve(L, m, v):
+    """``v = (L L^T)^{-1} v`` in place for the factor of :func:`_small_cholesky`."""
+    for i in range(m):
+        a = v[i]
+        for k in range(i):
+            a -= L[i, k] * v[k]
+        v[i] = a / L[i, i]
+    for i in range(m - 1, -1, -1):
+        a = v[i]
+        for k in range(i + 1, m):
+            a -= L[k, i] * v[k]
+        v[i] = a / L[i, i]
+
+
+@jit_reassoc
+def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter, group, n_groups):
     """Least squares ``min ||A_F y_F - b||`` by CGLS from the ``y`` given (in place).
 
     The free vectors are gathered into contiguous arrays first; ``x`` and ``q``
-    hold the image part (``3 n_img`` entries) and then the point part.
+    hold the image part (``3 n_img`` entries) and then the point part.  With
+    ``n_groups`` > 0 the iteration is deflated by the columns ``z_g`` = the start's
+    ``y`` on the free vectors of group ``g`` (zero elsewhere): the start is first
+    corrected by the exact solve on their span, and every search direction is kept
+    conjugate to it (Saad, Yeung, Erhel and Guyomarc'h, 2000, on the normal equations).
 
     Parameters
     ----------
@@ -98,6 +159,8 @@ def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
     y : (K,) float64, read at the free entries as the start, written there.
     x, q : (3 (n_img + n_pt),) float64 scratch; ``x`` ends as ``P_F y_F``.
     tol : float, the stopping residual per free variable.  max_iter : int.
+    group : (K,) int64 in ``[0, n_groups)``, each vector's group; read only where
+        ``n_groups`` > 0 (0: no deflation).
 
     Returns
     -------
@@ -117,6 +180,44 @@ def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
         op[r] = op_all[a]
         yf[r] = y[a]
     n = x.shape[0]
+    m = n_groups
+    gf = np.zeros(n_free, dtype=np.int64)
+    z0 = np.empty(0)
+    W = np.empty((0, 0))  # N z_g, the normal matrix times the deflation columns
+    L = np.empty((0, 0))
+    mu = np.empty(m)
+    if m > 0:
+        for r in range(n_free):
+            gf[r] = group[free[r]]
+        z0 = yf.copy()
+        W = np.empty((m, n_free))  # by rows: W^T s is m contiguous dot products
+        zc = np.empty(n_free)
+        for h in range(m):
+            for r in range(n_free):
+                zc[r] = z0[r] if gf[r] == h else 0.0
+            zs = _scatter(g, oi, op, n_free, zc, q)
+            for r in range(n_free):
+                W[h, r] = zs + _gather(g, oi, op, r, q)
+        L = np.zeros((m, m))
+        for r in range(n_free):
+            for h in range(m):
+                L[gf[r], h] += z0[r] * W[h, r]
+        keep = _small_cholesky(L, m)
+        for h in range(m):
+            if not keep[h]:  # out of the span: its column no longer projects
+                for r in range(n_free):
+                    W[h, r] = 0.0
+        # the start corrected on the span: y += Z E^-1 Z^T s (s: the start's residual)
+        c = 1.0 - _scatter(g, oi, op, n_free, yf, x)
+        mu[:] = 0.0
+        for r in range(n_free):
+            mu[gf[r]] += z0[r] * (c - _gather(g, oi, op, r, x))
+        for h in range(m):
+            if not keep[h]:
+                mu[h] = 0.0
+        _small_solve(L, m, mu)
+        for r in range(n_free):
+            yf[r] += mu[gf[r]] * z0[r]
     c = 1.0 - _scatter(g, oi, op, n_free, yf, x)  # the last residual entry; the others are -x
     gamma = 0.0
     for r in range(n_free):
@@ -124,6 +225,8 @@ def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
         sf[r] = v
         df[r] = v
         gamma += v * v
+    if m > 0:
+        _deflate(W, z0, gf, L, m, sf, df, mu)
     stop = (tol * tol) * n_free
     done = gamma <= stop
     for _ in range(max_iter):
@@ -131,32 +234,62 @@ def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter):
             break
         qs = _scatter(g, oi, op, n_free, df, q)
         qq = qs * qs
-        for m in range(n):
-            qq += q[m] * q[m]
+        for k in range(n):
+            qq += q[k] * q[k]
         if not qq > 0.0:
             break
         alpha = gamma / qq
-        for m in range(n):
-            x[m] += alpha * q[m]
+        for k in range(n):
+            x[k] += alpha * q[k]
         c -= alpha * qs
         new = 0.0
-        for r in range(n_free):
-            yf[r] += alpha * df[r]
-            v = c - _gather(g, oi, op, r, x)
-            sf[r] = v
-            new += v * v
-        beta = new / gamma
+        if m > 0:  # the deflated iteration
+            for r in range(n_free):
+                yf[r] += alpha * df[r]
+                v = c - _gather(g, oi, op, r, x)
+                sf[r] = v
+                new += v * v
+            _project(W, L, m, sf, mu)
+            beta = new / gamma
+            for r in range(n_free):
+                df[r] = sf[r] + beta * df[r] - mu[gf[r]] * z0[r]
+        else:
+            for r in range(n_free):
+                yf[r] += alpha * df[r]
+                v = c - _gather(g, oi, op, r, x)
+                sf[r] = v
+                new += v * v
+            beta = new / gamma
+            for r in range(n_free):
+                df[r] = sf[r] + beta * df[r]
         gamma = new
-        for r in range(n_free):
-            df[r] = sf[r] + beta * df[r]
         done = gamma <= stop
     for r in range(n_free):
         y[free[r]] = yf[r]
     return done
 
 
+@jit_reassoc
+def _project(W, L, m, s, mu):
+    """``mu = E^-1 W^T s``: the coefficients of the deflation columns to take off a direction."""
+    for h in range(m):
+        a = 0.0
+        for r in range(s.shape[0]):
+            a += W[h, r] * s[r]
+        mu[h] = a
+    _small_solve(L, m, mu)
+
+
+@jit_reassoc
+def _deflate(W, z0, gf, L, m, s, d, mu):
+    """``d -= Z E^-1 W^T s``: the search direction made conjugate to the deflation span."""
+    _project(W, L, m, s, mu)
+    for r in range(s.shape[0]):
+        d[r] -= mu[gf[r]] * z0[r]
+
+
 @jit
-def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol):
+def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group):
     """Min-norm point of the hull of ``K`` joint gradients, by block principal pivoting.
 
     Parameters
@@ -168,6 +301,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol):
     weights : (K,) float64, written: the convex weights where the call succeeds.
     cg_tol : float, the last solve's tolerance (``CG_TOL``; at least ``CG_LOOSE``
         makes the loose solve the last one).
+    group : (K,) int64 each vector's group of images (:func:`group_images`), or an
+        empty array: the solves tighter than ``CG_LOOSE`` are deflated by the groups.
 
     Returns
     -------
@@ -193,6 +328,9 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol):
     if total > 0.0:
         for a in range(K):
             y[a] = max(init[a], 0.0) / total  # y = lam / (1 + ||x||^2), about lam
+    n_deflate = 0
+    for a in range(group.shape[0]):
+        n_deflate = max(n_deflate, group[a] + 1)
     best_bad = K + 1
     backup = BACKUP
     tol = CG_LOOSE
@@ -208,7 +346,10 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol):
             return 0.0, False
         # an unfinished solve still points the exchanges the right way (the first,
         # with every piece free, can be nearly singular); only a finished one ends
-        converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100)
+        n_groups = n_deflate if tol < CG_LOOSE else 0
+        converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, n_groups)
+        if not converged and n_groups > 0:  # the deflated solve stalled: on from there without
+            converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, 0)
         sigma = _scatter(grad, oi, op, K, y, x)  # from scratch; y is zero off the free set
         dual_tol = max(DUAL_TOL, 10.0 * tol)  # a loose solve's duals are that uncertain
         n_bad = 0
@@ -246,9 +387,38 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol):
     return 0.0, False
 
 
-def min_norm_nnls(grad, img, pt, n_img, n_pt, init, cg_tol=CG_TOL):
+def min_norm_nnls(grad, img, pt, n_img, n_pt, init, cg_tol=CG_TOL, group=None):
     """Python front end of :func:`min_norm_point_nnls`: ``(weights, sq, ok)``."""
     weights = np.empty(grad.shape[0])
-    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol)
+    group = np.empty(0, dtype=np.int64) if group is None else np.ascontiguousarray(group, dtype=np.int64)
+    sq, ok = min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group)
     return weights, float(sq), bool(ok)
 
+
+def group_images(centres, n_groups=DEFLATE_GROUPS):
+    """Images split into ``n_groups`` (a power of two) of neighbours in space.
+
+    Recursive bisection at the median along each part's widest axis.
+
+    Parameters
+    ----------
+    centres : (n_images, 3) float64 camera centres.
+
+    Returns
+    -------
+    (n_images,) int64 group of each image, in ``[0, n_groups)``.
+    """
+    centres = np.asarray(centres, dtype=np.float64)
+    label = np.zeros(centres.shape[0], dtype=np.int64)
+    for _ in range(max(0, int(n_groups).bit_length() - 1)):
+        new = 2 * label
+        for part in np.unique(label):
+            idx = np.flatnonzero(label == part)
+            if idx.size < 2:
+                continue
+            c = centres[idx]
+            axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+            order = np.argsort(c[:, axis], kind="stable")
+            new[idx[order[idx.size // 2:]]] += 1
+        label = new
+    return label
