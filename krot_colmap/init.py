@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .kernels.linear import back_substitute, schur_system
+from .kernels.linear import back_substitute, cholesky_solve, schur_system
 from .kernels.residuals import depths
 from .problem import Problem
 
@@ -43,10 +43,15 @@ def weighted_linear_solve(
     )  # fmt: skip
     reg = 1e-12 * np.trace(S) / max(S.shape[0], 1)
     S[np.diag_indices_from(S)] += reg
+    # S is symmetric positive definite unless the weighted system is singular:
+    # Cholesky takes half the flops of LU (Lund (L): 3,621 unknowns)
     try:
-        z = np.linalg.solve(S, rhs)
+        z = cholesky_solve(np.linalg.cholesky(S), rhs)
     except np.linalg.LinAlgError:
-        z = np.linalg.lstsq(S, rhs, rcond=None)[0]
+        try:
+            z = np.linalg.solve(S, rhs)
+        except np.linalg.LinAlgError:
+            z = np.linalg.lstsq(S, rhs, rcond=None)[0]
     t = np.zeros((p.n_images, 3))
     t[free] = z.reshape(-1, 3)
     X = np.zeros((p.n_points, 3))

@@ -18,7 +18,7 @@ from test_kernels import random_scene  # noqa: E402
 
 from krot_colmap.global_step import _to_linear_gauge, lawson_steps  # noqa: E402
 from krot_colmap.init import linear_solve, weighted_linear_solve  # noqa: E402
-from krot_colmap.kernels.linear import schur_system  # noqa: E402
+from krot_colmap.kernels.linear import cholesky_solve, schur_system  # noqa: E402
 from krot_colmap.options import SolverOptions  # noqa: E402
 from krot_colmap.problem import build_problem  # noqa: E402
 from krot_colmap.solver import solve  # noqa: E402
@@ -104,6 +104,74 @@ def test_schur_system_is_the_same_bit_for_bit_with_any_number_of_slots():
             assert np.array_equal(a, b)
 
 
+def test_schur_system_is_the_dense_schur_complement_with_any_fixed_image():
+    """``S`` and ``rhs`` against ``H_tt - H_tX H_XX^-1 H_Xt`` and ``s_t - H_tX H_XX^-1 s_X``
+    of the dense normal matrix built row by row, the gauge image in the middle (its
+    column -1 among the packed blocks) and at the end; ``S`` symmetric, exactly so
+    outside the 3x3 diagonal blocks (each summed whole, as the pairs come)."""
+    p, t, X, rng = _scene(8, noise_px=2.0, n_im=8, n_pt=70)
+    weight = rng.uniform(0.3, 3.0, p.n_obs)
+    for fixed in (3, p.n_images - 1):
+        free = [j for j in range(p.n_images) if j != fixed]
+        cam_index = np.full(p.n_images, -1)
+        cam_index[free] = np.arange(len(free))
+        n_t = 3 * len(free)
+        J = np.zeros((2 * p.n_obs, n_t + 3 * p.n_points))
+        s = np.zeros(J.shape[1])
+        for i in range(p.n_obs):
+            j, k = p.obs_image[i], p.obs_point[i]
+            x, y = p.uv[i]
+            fx, fy = p.focal[j]
+            rows = weight[i] * np.array([fx * np.array([-1.0, 0.0, x]), fy * np.array([0.0, -1.0, y])])
+            c = cam_index[j]
+            if c >= 0:
+                J[2 * i : 2 * i + 2, 3 * c : 3 * c + 3] = rows
+                s[3 * c + 2] += 1.0
+            J[2 * i : 2 * i + 2, n_t + 3 * k : n_t + 3 * k + 3] = rows @ p.R[j]
+            s[n_t + 3 * k : n_t + 3 * k + 3] += p.R[j][2]
+        H = J.T @ J
+        HXX_inv = np.linalg.inv(H[n_t:, n_t:])
+        S_ref = H[:n_t, :n_t] - H[:n_t, n_t:] @ HXX_inv @ H[n_t:, :n_t]
+        rhs_ref = s[:n_t] - H[:n_t, n_t:] @ HXX_inv @ s[n_t:]
+        S, rhs, _, _ = schur_system(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, len(free), 2
+        )  # fmt: skip
+        scale = np.abs(S_ref).max()
+        off = np.kron(1 - np.eye(len(free)), np.ones((3, 3))).astype(bool)
+        assert np.array_equal(S[off], S.T[off])
+        np.testing.assert_allclose(S, S.T, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(S, S_ref, rtol=0, atol=1e-9 * scale)
+        np.testing.assert_allclose(rhs, rhs_ref, rtol=0, atol=1e-9 * np.abs(rhs_ref).max())
+
+
+def test_cholesky_solve_matches_numpy():
+    rng = np.random.default_rng(11)
+    for m in (1, 3, 40, 201):
+        A = rng.standard_normal((m, m))
+        S = A @ A.T + m * np.eye(m)
+        b = rng.standard_normal(m)
+        z = cholesky_solve(np.linalg.cholesky(S), b)
+        np.testing.assert_allclose(z, np.linalg.solve(S, b), rtol=1e-10, atol=1e-12)
+
+
+def test_weighted_solve_falls_back_where_the_system_is_not_positive_definite(monkeypatch):
+    """A reduced matrix that Cholesky refuses goes to LU (and to least squares where LU
+    refuses too): the same solution as the Cholesky path, to rounding."""
+    p, t, X, rng = _scene(9)
+    weight = rng.uniform(0.5, 2.0, p.n_obs)
+    t_chol, X_chol = weighted_linear_solve(p, weight, 0)
+
+    def refuse(*args):
+        raise np.linalg.LinAlgError("not positive definite")
+
+    monkeypatch.setattr(np.linalg, "cholesky", refuse)
+    t_lu, X_lu = weighted_linear_solve(p, weight, 0)
+    monkeypatch.setattr(np.linalg, "solve", refuse)
+    t_ls, X_ls = weighted_linear_solve(p, weight, 0)
+    for a, b in ((t_lu, t_chol), (X_lu, X_chol), (t_ls, t_chol), (X_ls, X_chol)):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10 * np.abs(X_chol).max())
+
+
 @pytest.mark.parametrize("norm", ["2", "1", "inf"])
 def test_steps_never_raise_the_max_and_undo_a_bent_start(norm):
     code = {"2": 2, "1": 1, "inf": 0}[norm]
@@ -128,9 +196,11 @@ def test_zero_steps_and_exact_start_change_nothing():
     p, t, X, rng = _scene(4, noise_px=0.0)
     t1, X1, steps, history = lawson_steps(p, t, X, "2", max_steps=0)
     assert steps == 0 and t1 is t and X1 is X
-    # exact data: a zero max has nothing to improve
-    t2, X2, steps, _ = lawson_steps(p, *linear_solve(p), "2")
-    assert steps <= 1 and _max_err(p, t2, X2) < 1e-6
+    # exact data: a zero max has nothing to improve; the linear solve's rounding (1e-7 px)
+    # may take one step of real gain, and the next stops the steps (a gain below 2 %)
+    t2, X2, steps, history = lawson_steps(p, *linear_solve(p), "2")
+    gains = [1.0 - b / a for a, b in zip(history[:-1], history[1:], strict=True)]
+    assert steps <= 2 and sum(g >= 0.02 for g in gains) <= 1 and _max_err(p, t2, X2) < 1e-6
 
 
 def test_solve_with_and_without_global_steps_reach_the_same_optimum():

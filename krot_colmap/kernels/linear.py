@@ -45,7 +45,11 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     weighted rows of each of its observations.  Then each thread owns the rows of the free
     images ``c`` with ``c % n_slots == slot``, walks every point and adds the
     point's n^2 coupling blocks to its own rows only, in point order: the
-    result is the same bit for bit with any number of threads.
+    result is the same bit for bit with any number of threads.  The upper 3x3
+    blocks are summed in a packed array of their own, block row after block
+    row, each block's nine entries together (one or two cache lines and one
+    page, where the rows of ``S`` put them on three pages), and copied into
+    ``S`` at the end (Lund (L) shape, 3,621 unknowns: the whole call 1.3x faster).
 
     Per observation ``B = diag(a_x, a_y) [[1, 0, -x], [0, 1, -y]]`` (the rows in
     ``a = R X + t``, up to sign), ``J = B R`` (2x3), the point block is
@@ -69,7 +73,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     """
     n_points = pt_ptr.shape[0] - 1
     m = 3 * n_free
-    S = np.zeros((m, m))
+    S = np.empty((m, m))  # every entry written from the blocks below
     rhs = np.zeros(m)
     Hkk_inv = np.empty((n_points, 3, 3))
     sk_all = np.empty((n_points, 3))
@@ -89,16 +93,32 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     # each slot sums its part of rhs in a row of its own: the entries of two slots'
     # images share cache lines, which writes from both threads would pass to and fro
     rhs_slot = np.zeros((n_slots, m))
+    blocks = np.zeros((n_free * (n_free + 1) // 2, 3, 3))
     for slot in prange(n_slots):
         _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
-                    rows, Hkk_inv, hs_all, S, rhs_slot[slot])  # fmt: skip
+                    rows, Hkk_inv, hs_all, n_free, blocks, rhs_slot[slot])  # fmt: skip
     for c in range(n_free):
         for a in range(3):
             rhs[3 * c + a] = rhs_slot[c % n_slots, 3 * c + a]
-    for r in prange(m):  # S is symmetric: the upper blocks were summed, copy them down
-        for c in range((r // 3) * 3):
-            S[r, c] = S[c, r]
+    for c1 in prange(n_free):  # S is symmetric: each upper block, mirrored below the diagonal
+        row1 = _block_index(c1, c1, n_free) - c1
+        for a in range(3):
+            for b in range(3):
+                S[3 * c1 + a, 3 * c1 + b] = blocks[row1 + c1, a, b]
+        for c2 in range(c1 + 1, n_free):
+            blk = blocks[row1 + c2]
+            for a in range(3):
+                for b in range(3):
+                    S[3 * c1 + a, 3 * c2 + b] = blk[a, b]
+                    S[3 * c2 + b, 3 * c1 + a] = blk[a, b]
     return S, rhs, Hkk_inv, sk_all
+
+
+@jit
+def _block_index(c1, c2, n):
+    """Position of the block ``(c1, c2)``, ``c1 <= c2 < n``, among the upper blocks
+    stored block row after block row."""
+    return c1 * n - (c1 * (c1 - 1)) // 2 + (c2 - c1)
 
 
 @jit
@@ -174,9 +194,11 @@ def _inv3_sym(m00, m01, m02, m11, m12, m22, out):
 
 @jit
 def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
-                rows, Hkk_inv, hs_all, S, rhs):  # fmt: skip
-    """The rows of :func:`schur_system` owned by ``slot`` (free images ``c % n_slots == slot``);
-    ``col`` (n_obs,) is ``cam_index`` of each observation's image, in ``pt_obs`` order."""
+                rows, Hkk_inv, hs_all, n_free, blocks, rhs):  # fmt: skip
+    """The block rows of :func:`schur_system` owned by ``slot`` (free images
+    ``c % n_slots == slot``), summed into ``blocks`` (the packed upper 3x3 blocks,
+    :func:`_block_index`); ``col`` (n_obs,) is ``cam_index`` of each observation's
+    image, in ``pt_obs`` order."""
     n_points = pt_ptr.shape[0] - 1
     # camera diagonal blocks and their part of s
     BtB = np.empty((3, 3))
@@ -186,9 +208,10 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_sl
         if c < 0 or c % n_slots != slot:
             continue
         _obs_normal(focal, uv, i, j, weight[i], BtB)
+        blk = blocks[_block_index(c, c, n_free)]
         for a in range(3):
             for b in range(3):
-                S[3 * c + a, 3 * c + b] += BtB[a, b]
+                blk[a, b] += BtB[a, b]
         rhs[3 * c + 2] += 1.0
     for k in range(n_points):
         H = Hkk_inv[k]
@@ -214,6 +237,7 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_sl
             m10 = rows[e1, 3] * H[0, 0] + rows[e1, 4] * H[1, 0] + rows[e1, 5] * H[2, 0]
             m11 = rows[e1, 3] * H[0, 1] + rows[e1, 4] * H[1, 1] + rows[e1, 5] * H[2, 1]
             m12 = rows[e1, 3] * H[0, 2] + rows[e1, 4] * H[1, 2] + rows[e1, 5] * H[2, 2]
+            row1 = _block_index(c1, c1, n_free) - c1  # + c2: the block (c1, c2)
             for e2 in range(pt_ptr[k], pt_ptr[k + 1]):
                 c2 = col[e2]
                 if c2 < c1:  # the fixed image (-1), or the lower triangle: mirrored below
@@ -227,17 +251,16 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_sl
                 y2 = rows[e2, 7]
                 b02 = -x2 * k00 - y2 * k01
                 b12 = -x2 * k10 - y2 * k11
-                r0 = 3 * c1
-                q = 3 * c2
-                S[r0, q] -= k00
-                S[r0, q + 1] -= k01
-                S[r0, q + 2] -= b02
-                S[r0 + 1, q] -= k10
-                S[r0 + 1, q + 1] -= k11
-                S[r0 + 1, q + 2] -= b12
-                S[r0 + 2, q] -= -x1 * k00 - y1 * k10
-                S[r0 + 2, q + 1] -= -x1 * k01 - y1 * k11
-                S[r0 + 2, q + 2] -= -x1 * b02 - y1 * b12
+                blk = blocks[row1 + c2]
+                blk[0, 0] -= k00
+                blk[0, 1] -= k01
+                blk[0, 2] -= b02
+                blk[1, 0] -= k10
+                blk[1, 1] -= k11
+                blk[1, 2] -= b12
+                blk[2, 0] -= -x1 * k00 - y1 * k10
+                blk[2, 1] -= -x1 * k01 - y1 * k11
+                blk[2, 2] -= -x1 * b02 - y1 * b12
 
 
 @pjit
@@ -281,3 +304,32 @@ def _back_substitute_point(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, t, H
         v2 -= R[j, 0, 2] * e0 + R[j, 1, 2] * e1 + R[j, 2, 2] * e2
     for a in range(3):
         X[k, a] = Hkk_inv[k, a, 0] * v0 + Hkk_inv[k, a, 1] * v1 + Hkk_inv[k, a, 2] * v2
+
+
+@jit
+def cholesky_solve(L, b):
+    """``z`` with ``L L^T z = b``: forward then back substitution, by rows of ``L``.
+
+    Parameters
+    ----------
+    L : (m, m) lower-triangular Cholesky factor (C order, as
+        ``np.linalg.cholesky`` returns it; the upper triangle is not read).
+    b : (m,) right-hand side.
+
+    Returns
+    -------
+    z : (m,) float64.
+    """
+    m = b.shape[0]
+    y = np.empty(m)
+    for i in range(m):  # L y = b: row i of L against the solved y[:i]
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):  # L^T z = y: z[i], then row i of L off y[:i]
+        y[i] /= L[i, i]
+        zi = y[i]
+        for k in range(i):
+            y[k] -= L[i, k] * zi
+    return y
