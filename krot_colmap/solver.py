@@ -50,7 +50,7 @@ from .kernels.joint import (
     moved_observations,
     moved_observations_scan,
 )
-from .kernels.nnls import CG_RETRY, CG_STEP, CG_TOL, group_images
+from .kernels.nnls import CG_LOOSE, CG_RETRY, CG_STEP, CG_TOL, group_images
 from .kernels.residuals import (
     NORM_CODES,
     depths,
@@ -466,11 +466,14 @@ class _Joint:
 
         ``err`` is updated in place at the observations the step moves (on large
         scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
-        The direction comes from a loose min-norm solve first; where that does not
-        descend, from a tighter one (``CG_RETRY``; where its NNLS path fails, not from
-        Wolfe's algorithm), and then from the exact one.
+        The direction comes from a step solve first (``CG_STEP``; where its NNLS path
+        fails, from the loose one, ``CG_LOOSE``, not from Wolfe's algorithm); where
+        that does not descend, from a tighter one (``CG_RETRY``; where its NNLS path
+        fails, not from Wolfe's algorithm), and then from the exact one.
         """
-        mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP)
+        mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP, fallback=False)
+        if not np.isfinite(mnorm) and self.loose:
+            mnorm, moved = self._step(t, X, err, eps, tol, CG_LOOSE)
         for cg_tol in (CG_RETRY, CG_TOL):
             if moved or mnorm <= tol or not self.loose:
                 break

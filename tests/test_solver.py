@@ -213,23 +213,27 @@ def test_a_screened_joint_step_is_the_full_line_search_step(monkeypatch, screen)
         ([(1e-13, False)], True, ["step"]),  # certified: nothing to retry
         ([(1e-3, False), (1e-13, False)], True, ["step", "retry"]),
         ([(1e-3, False), (np.inf, False), (1e-3, True)], True, ["step", "retry", "tight"]),  # its NNLS failed
+        ([(np.inf, False), (1e-3, True)], True, ["step", "loose"]),  # the step solve's NNLS failed
+        ([(np.inf, False), (1e-3, False), (1e-3, True)], True, ["step", "loose", "retry"]),
     ],
 )
 def test_a_step_whose_direction_does_not_descend_retries_tighter(monkeypatch, outcomes, loose, tried):
-    """A joint step tries its loose min-norm solve, then ``CG_RETRY``'s, then the tight
-    one, stopping at the first that moves, certifies, or came from an exact path; only
-    the loose and the tight solves may fall back to Wolfe's algorithm (its dense factor)."""
+    """A joint step tries its step solve (``CG_STEP``; the loose one where its NNLS path
+    fails), then ``CG_RETRY``'s, then the tight one, stopping at the first that moves,
+    certifies, or came from an exact path; only the loose and the tight solves may fall
+    back to Wolfe's algorithm (its dense factor)."""
     from krot_colmap import solver
-    from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, CG_TOL
+    from krot_colmap.kernels.nnls import CG_LOOSE, CG_RETRY, CG_STEP, CG_TOL
     from krot_colmap.kernels.residuals import NORM_CODES
 
-    names = {CG_STEP: "step", CG_RETRY: "retry", CG_TOL: "tight"}
+    names = {CG_STEP: "step", CG_LOOSE: "loose", CG_RETRY: "retry", CG_TOL: "tight"}
+    assert len(names) == 4
     calls = []
     script = iter(outcomes)
 
     def fake_step(self, t, X, err, eps, tol, cg_tol, fallback=True):
         calls.append(names[cg_tol])
-        assert fallback == (cg_tol != CG_RETRY)
+        assert fallback == (cg_tol in (CG_LOOSE, CG_TOL))
         self.loose = loose and cg_tol > CG_TOL
         return next(script)
 

@@ -41,13 +41,17 @@ DUAL_TOL = 1e-12
 # CGLS stops when the normal-equation residual is this small per free variable:
 # CG_LOOSE while the free set is still changing (the signs it needs are seldom
 # that close to zero), CG_TOL for the solve whose optimality is checked at the end.
-# A joint step's direction needs no tight solve (CG_STEP: the loose solve is the
-# last one): its weights are still convex, so its norm still bounds the min-norm
-# point's from above, and the certificate stays sound (Lund (L)-shaped bands of
-# 2,012-3,456 pieces: 5.1-15.0 ms against 11.1-31.2 ms; the norms agree to 4 digits)
+# A joint step's direction needs no tight solve (CG_STEP): its weights are still
+# convex, so its norm still bounds the min-norm point's from above, and the
+# certificate stays sound.  Its last solve runs at CG_STEP, one digit below CG_LOOSE
+# and so deflated (below): from a Lund (L)-shaped state after 200 s, 90 s of the
+# solve took 885 and 1,051 steps with 326 and 395 retries (below) at 1e-8, and
+# certified after 1,272 steps in 73.8 s and 73.2 s, with 12 retries, at 1e-9.  Where
+# that solve's NNLS path fails the step takes the loose solve's, not Wolfe's
+# algorithm (its dense factor: 1,251 MB peak and no certificate in 312 s once)
 CG_TOL = 1e-13
 CG_LOOSE = 1e-8
-CG_STEP = CG_LOOSE
+CG_STEP = 1e-9
 # Where a step's loose direction does not descend, the step tries again from a
 # solve at CG_RETRY before the tight one.  The loose weights leave some pieces of
 # the band rising (Lund (L)-shaped bands of 4,564-5,044 pieces after 120 s, on the
