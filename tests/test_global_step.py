@@ -35,6 +35,26 @@ def _max_err(p, t, X, norm=2):
     return naive.reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, norm).max()
 
 
+def _dense_system(p, weight, cam_index):
+    """``(J, s)``: the weighted linear system built row by row, the free translations
+    (``cam_index`` >= 0) first, then the points; ``s`` the gradient of the sum of depths."""
+    n_t = 3 * int((cam_index >= 0).sum())
+    J = np.zeros((2 * p.n_obs, n_t + 3 * p.n_points))
+    s = np.zeros(J.shape[1])
+    for i in range(p.n_obs):
+        j, k = p.obs_image[i], p.obs_point[i]
+        x, y = p.uv[i]
+        fx, fy = p.focal[j]
+        rows = weight[i] * np.array([fx * np.array([-1.0, 0.0, x]), fy * np.array([0.0, -1.0, y])])
+        c = cam_index[j]
+        if c >= 0:
+            J[2 * i : 2 * i + 2, 3 * c : 3 * c + 3] = rows
+            s[3 * c + 2] += 1.0
+        J[2 * i : 2 * i + 2, n_t + 3 * k : n_t + 3 * k + 3] = rows @ p.R[j]
+        s[n_t + 3 * k : n_t + 3 * k + 3] += p.R[j][2]
+    return J, s
+
+
 def _bent_start(p, t, X, rng, amount=0.15):
     """The true solution bent at large scale: a smooth warp of the points, cameras moved too."""
     Xb = X + amount * np.sin(X[:, [1, 2, 0]]) * np.array([1.0, -0.7, 0.5])
@@ -66,18 +86,7 @@ def test_weighted_linear_solve_matches_dense_least_squares():
     p, t, X, rng = _scene(5, noise_px=2.0, n_im=7, n_pt=60)
     weight = rng.uniform(0.3, 3.0, p.n_obs)
     n_t = 3 * (p.n_images - 1)
-    J = np.zeros((2 * p.n_obs, n_t + 3 * p.n_points))
-    s = np.zeros(J.shape[1])
-    for i in range(p.n_obs):
-        j, k = p.obs_image[i], p.obs_point[i]
-        x, y = p.uv[i]
-        fx, fy = p.focal[j]
-        rows = weight[i] * np.array([fx * np.array([-1.0, 0.0, x]), fy * np.array([0.0, -1.0, y])])
-        if j > 0:
-            J[2 * i : 2 * i + 2, 3 * (j - 1) : 3 * j] = rows
-            s[3 * (j - 1) + 2] += 1.0
-        J[2 * i : 2 * i + 2, n_t + 3 * k : n_t + 3 * k + 3] = rows @ p.R[j]
-        s[n_t + 3 * k : n_t + 3 * k + 3] += p.R[j][2]
+    J, s = _dense_system(p, weight, np.arange(p.n_images) - 1)
     z = np.linalg.solve(J.T @ J, s)
     z *= p.n_obs / (s @ z)  # sum of depths = n_obs
     t_ref = np.zeros((p.n_images, 3))
@@ -116,19 +125,7 @@ def test_schur_system_is_the_dense_schur_complement_with_any_fixed_image():
         cam_index = np.full(p.n_images, -1)
         cam_index[free] = np.arange(len(free))
         n_t = 3 * len(free)
-        J = np.zeros((2 * p.n_obs, n_t + 3 * p.n_points))
-        s = np.zeros(J.shape[1])
-        for i in range(p.n_obs):
-            j, k = p.obs_image[i], p.obs_point[i]
-            x, y = p.uv[i]
-            fx, fy = p.focal[j]
-            rows = weight[i] * np.array([fx * np.array([-1.0, 0.0, x]), fy * np.array([0.0, -1.0, y])])
-            c = cam_index[j]
-            if c >= 0:
-                J[2 * i : 2 * i + 2, 3 * c : 3 * c + 3] = rows
-                s[3 * c + 2] += 1.0
-            J[2 * i : 2 * i + 2, n_t + 3 * k : n_t + 3 * k + 3] = rows @ p.R[j]
-            s[n_t + 3 * k : n_t + 3 * k + 3] += p.R[j][2]
+        J, s = _dense_system(p, weight, cam_index)
         H = J.T @ J
         HXX_inv = np.linalg.inv(H[n_t:, n_t:])
         S_ref = H[:n_t, :n_t] - H[:n_t, n_t:] @ HXX_inv @ H[n_t:, :n_t]
