@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from .align import camera_centers
 from .global_step import lawson_steps
 from .kernels import joint as joint_kernels
 from .kernels.band import pool_band, pool_update, screen_positions
@@ -284,7 +285,7 @@ class _Joint:
             same = self.last_obs[pos] == obs
             init[same] = self.last_weights[pos[same]]
         if self.image_group is None:  # the images near each other, once (they move little)
-            self.image_group = group_images(-np.einsum("nji,nj->ni", p.R, t))
+            self.image_group = group_images(camera_centers(p.R, t))
         weights, mnorm = joint_min_norm(
             obs, grad, p.obs_image, p.obs_point, 50 + 5 * obs.size, init, cg_tol, fallback, self.image_group
         )

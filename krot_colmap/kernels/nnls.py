@@ -247,23 +247,17 @@ def _cgls(grad, oi_all, op_all, free, n_free, y, x, q, tol, max_iter, group, n_g
             x[k] += alpha * q[k]
         c -= alpha * qs
         new = 0.0
-        if m > 0:  # the deflated iteration
-            for r in range(n_free):
-                yf[r] += alpha * df[r]
-                v = c - _gather(g, oi, op, r, x)
-                sf[r] = v
-                new += v * v
+        for r in range(n_free):
+            yf[r] += alpha * df[r]
+            v = c - _gather(g, oi, op, r, x)
+            sf[r] = v
+            new += v * v
+        beta = new / gamma
+        if m > 0:  # the deflated iteration: the new direction conjugate to the span
             _project(W, L, m, sf, mu)
-            beta = new / gamma
             for r in range(n_free):
                 df[r] = sf[r] + beta * df[r] - mu[gf[r]] * z0[r]
         else:
-            for r in range(n_free):
-                yf[r] += alpha * df[r]
-                v = c - _gather(g, oi, op, r, x)
-                sf[r] = v
-                new += v * v
-            beta = new / gamma
             for r in range(n_free):
                 df[r] = sf[r] + beta * df[r]
         gamma = new
