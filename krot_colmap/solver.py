@@ -51,7 +51,7 @@ from .kernels.joint import (
     moved_observations,
     moved_observations_scan,
 )
-from .kernels.nnls import CG_LOOSE, CG_RETRY, CG_STEP, CG_TOL, group_images
+from .kernels.nnls import CG_LOOSE, CG_RETRY, CG_TOL, STEP_TOLS, group_images
 from .kernels.residuals import (
     NORM_CODES,
     depths,
@@ -222,6 +222,7 @@ class _Joint:
         self.unevaluated = 0  # moved observations they left
         self.references = 0
         self.loose = False  # the last min-norm point came from a loose solve
+        self.step_level = 0  # the steps' own solves stop at STEP_TOLS[step_level] (see step)
         self.image_group = None  # of the tight min-norm solves' deflation (kernels/nnls.py)
 
     def band(self, err, eps):
@@ -256,8 +257,8 @@ class _Joint:
         ``(obs, grad, weights, ||m||, max error)``.
 
         ``cg_tol`` is the tolerance of the last solve of the large bands' NNLS
-        path (:mod:`.kernels.nnls`): a step passes the looser ``CG_STEP`` (or
-        ``CG_RETRY``); its ``||m||`` still bounds the exact one from above.  Without
+        path (:mod:`.kernels.nnls`): a step passes a looser one (``STEP_TOLS``,
+        or ``CG_RETRY``); its ``||m||`` still bounds the exact one from above.  Without
         ``fallback`` a failed NNLS path returns ``||m|| = inf`` (:func:`.joint_min_norm`)
         and keeps the last weights as the next call's warm start.
 
@@ -467,17 +468,25 @@ class _Joint:
 
         ``err`` is updated in place at the observations the step moves (on large
         scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
-        The direction comes from a step solve first (``CG_STEP``; where its NNLS path
-        fails, from the loose one, ``CG_LOOSE``, not from Wolfe's algorithm); where
-        that does not descend, from a tighter one (``CG_RETRY``; where its NNLS path
-        fails, not from Wolfe's algorithm), and then from the exact one.
+        The direction comes from a step solve first, at ``STEP_TOLS[step_level]``:
+        loose ones (``CG_LOOSE`` or looser) far from the optimum, where they descend,
+        and one digit tighter after each step whose direction did not, down to
+        ``CG_STEP`` (where its NNLS path fails, from the loose solve, not from
+        Wolfe's algorithm).  Where that does not descend, from a tighter one
+        (``CG_RETRY``; where its NNLS path fails, not from Wolfe's algorithm), and
+        then from the exact one.
         """
-        mnorm, moved = self._step(t, X, err, eps, tol, CG_STEP, fallback=False)
-        if not np.isfinite(mnorm) and self.loose:
-            mnorm, moved = self._step(t, X, err, eps, tol, CG_LOOSE)
+        step_tol = STEP_TOLS[self.step_level]
+        if step_tol >= CG_LOOSE:
+            mnorm, moved = self._step(t, X, err, eps, tol, step_tol)
+        else:
+            mnorm, moved = self._step(t, X, err, eps, tol, step_tol, fallback=False)
+            if not np.isfinite(mnorm) and self.loose:
+                mnorm, moved = self._step(t, X, err, eps, tol, CG_LOOSE)
         for cg_tol in (CG_RETRY, CG_TOL):
             if moved or mnorm <= tol or not self.loose:
                 break
+            self.step_level = min(self.step_level + 1, len(STEP_TOLS) - 1)
             mnorm, moved = self._step(t, X, err, eps, tol, cg_tol, fallback=cg_tol == CG_TOL)
         return mnorm, moved
 

@@ -12,7 +12,7 @@ import pytest
 from test_wolfe import _joint_case, _qp_min_norm
 
 from krot_colmap.kernels import joint, wolfe
-from krot_colmap.kernels.nnls import CG_RETRY, CG_STEP, CG_TOL, group_images, min_norm_nnls
+from krot_colmap.kernels.nnls import CG_RETRY, CG_TOL, STEP_TOLS, group_images, min_norm_nnls
 
 
 def _nnls(grad, obs_image, obs_point, init, **kw):
@@ -121,12 +121,12 @@ def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
     assert m_nnls == pytest.approx(m_wolfe, rel=1e-8, abs=1e-13)
 
 
-@pytest.mark.parametrize("cg_tol", [CG_STEP, CG_RETRY])
+@pytest.mark.parametrize("cg_tol", [*STEP_TOLS, CG_RETRY])
 @pytest.mark.parametrize("k, n_images, n_points, drift", [(800, 120, 500, 0.3), (1500, 400, 700, 0.2)])
 def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, n_points, drift, cg_tol):
-    """The joint steps' loose last solves (``CG_STEP``, then ``CG_RETRY``) still return
-    convex weights, so the norm they report is that of a point of the hull: never
-    below the exact one."""
+    """The joint steps' loose last solves (``STEP_TOLS``, then ``CG_RETRY``) still
+    return convex weights, so the norm they report is that of a point of the hull:
+    never below the exact one."""
     rng = np.random.default_rng(k)
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
     w, sq, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))

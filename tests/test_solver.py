@@ -222,24 +222,60 @@ def test_a_step_whose_direction_does_not_descend_retries_tighter(monkeypatch, ou
     fails), then ``CG_RETRY``'s, then the tight one, stopping at the first that moves,
     certifies, or came from an exact path; only the loose and the tight solves may fall
     back to Wolfe's algorithm (its dense factor)."""
+    from krot_colmap.kernels.nnls import STEP_TOLS
+
+    last = len(STEP_TOLS) - 1
+    calls, out, level = _scripted_step(monkeypatch, outcomes, loose, last)
+    assert calls == tried
+    assert out == outcomes[len(tried) - 1]
+    assert level == last
+
+
+def _scripted_step(monkeypatch, outcomes, loose, level):
+    """One :meth:`_Joint.step` at ``step_level`` ``level`` whose solves return
+    ``outcomes`` in turn: ``(the solves' names, its result, the level after)``."""
     from krot_colmap import solver
-    from krot_colmap.kernels.nnls import CG_LOOSE, CG_RETRY, CG_STEP, CG_TOL
+    from krot_colmap.kernels.nnls import CG_LOOSE, CG_RETRY, CG_STEP, CG_TOL, STEP_TOLS
     from krot_colmap.kernels.residuals import NORM_CODES
 
-    names = {CG_STEP: "step", CG_LOOSE: "loose", CG_RETRY: "retry", CG_TOL: "tight"}
-    assert len(names) == 4
+    names = {STEP_TOLS[0]: "start", CG_LOOSE: "loose", CG_STEP: "step", CG_RETRY: "retry", CG_TOL: "tight"}
+    assert len(names) == 5 and STEP_TOLS[1:] == (CG_LOOSE, CG_STEP)
     calls = []
     script = iter(outcomes)
 
     def fake_step(self, t, X, err, eps, tol, cg_tol, fallback=True):
         calls.append(names[cg_tol])
-        assert fallback == (cg_tol in (CG_LOOSE, CG_TOL))
+        # only the loose solves and the tight one may fall back to Wolfe's algorithm
+        assert fallback == (cg_tol >= CG_LOOSE or cg_tol == CG_TOL)
         self.loose = loose and cg_tol > CG_TOL
         return next(script)
 
     ex = extract(read_model(SAMPLES / "sacre-coeur"))
     joint = solver._Joint(ex.problem, NORM_CODES["2"], 0, SolverOptions())
+    assert joint.step_level == 0  # a solve starts at the loosest step solve
+    joint.step_level = level
     monkeypatch.setattr(solver._Joint, "_step", fake_step)
     out = joint.step(None, None, None, 2e-3, 1e-12)
+    return calls, out, joint.step_level
+
+
+@pytest.mark.parametrize(
+    "level, outcomes, loose, tried, level_after",
+    [
+        (0, [(1e-3, True)], True, ["start"], 0),  # it descends: as loose next time
+        (0, [(1e-3, False), (1e-3, True)], True, ["start", "retry"], 1),  # one digit tighter
+        (1, [(1e-3, False), (1e-3, False), (1e-3, True)], True, ["loose", "retry", "tight"], 2),
+        (0, [(1e-13, False)], True, ["start"], 0),  # certified
+        (0, [(1e-3, False)], False, ["start"], 0),  # Wolfe's path: nothing looser to blame
+        (1, [(1e-3, True)], True, ["loose"], 1),
+    ],
+)
+def test_the_step_solves_tighten_after_each_step_that_does_not_descend(
+    monkeypatch, level, outcomes, loose, tried, level_after
+):
+    """A solve's step solves start loose (``STEP_TOLS[0]``) and go one digit tighter
+    after each step whose direction did not descend, down to ``CG_STEP``."""
+    calls, out, level = _scripted_step(monkeypatch, outcomes, loose, level)
     assert calls == tried
     assert out == outcomes[len(tried) - 1]
+    assert level == level_after

@@ -52,6 +52,16 @@ DUAL_TOL = 1e-12
 CG_TOL = 1e-13
 CG_LOOSE = 1e-8
 CG_STEP = 1e-9
+# CG_STEP pays near the optimum, where loose directions often fail to descend.  Far
+# from it they descend and cost a fraction (no deflated solve): a solve's step
+# solves start at the first of STEP_TOLS, looser still (its exchanges then run at
+# that tolerance too), and go one digit tighter at each step whose direction does
+# not descend.  Lund (L)-shaped
+# scene from the default start, 110 s caps alternating in one process: within
+# 0.1 % of the optimum after 90.7 and 97.8 s at CG_STEP throughout, 77.0 and 78.3 s
+# from CG_LOOSE, 72.9 and 70.4 s from 1e-7 (79.1 s from 1e-6); at CG_LOOSE none of
+# its first 80 s of steps retried, then 8-30 % of them
+STEP_TOLS = (1e-7, CG_LOOSE, CG_STEP)
 # Where a step's loose direction does not descend, the step tries again from a
 # solve at CG_RETRY before the tight one.  The loose weights leave some pieces of
 # the band rising (Lund (L)-shaped bands of 4,564-5,044 pieces after 120 s, on the
@@ -298,7 +308,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group
     init : (K,) float64 warm-start weights (zeros for none): the start of the solves.
     weights : (K,) float64, written: the convex weights where the call succeeds.
     cg_tol : float, the last solve's tolerance (``CG_TOL``; at least ``CG_LOOSE``
-        makes the loose solve the last one).
+        makes the loose solve the last one, and above it the exchanges' solves
+        stop at ``cg_tol`` too).
     group : (K,) int64 each vector's group of images (:func:`group_images`), or an
         empty array: the solves tighter than ``CG_LOOSE`` are deflated by the groups.
 
@@ -331,7 +342,7 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group
         n_deflate = max(n_deflate, group[a] + 1)
     best_bad = K + 1
     backup = BACKUP
-    tol = CG_LOOSE
+    tol = max(CG_LOOSE, cg_tol)  # the exchanges' solves: at the last one's tolerance where looser
     for _ in range(MAX_PIVOTS):
         n_free = 0
         for a in range(K):
