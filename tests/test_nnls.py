@@ -12,7 +12,14 @@ import pytest
 from test_wolfe import _joint_case, _qp_min_norm
 
 from krot_colmap.kernels import joint, wolfe
-from krot_colmap.kernels.nnls import CG_RETRY, CG_TOL, STEP_TOLS, group_images, min_norm_nnls
+from krot_colmap.kernels.nnls import (
+    CG_RETRY,
+    CG_TOL,
+    DEFLATE_GROUPS,
+    STEP_TOLS,
+    group_images,
+    min_norm_nnls,
+)
 
 
 def _nnls(grad, obs_image, obs_point, init, **kw):
@@ -121,16 +128,20 @@ def test_joint_min_norm_falls_back_to_wolfe_when_nnls_fails(monkeypatch):
     assert m_nnls == pytest.approx(m_wolfe, rel=1e-8, abs=1e-13)
 
 
+@pytest.mark.parametrize("grouped", [False, True])
 @pytest.mark.parametrize("cg_tol", [*STEP_TOLS, CG_RETRY])
 @pytest.mark.parametrize("k, n_images, n_points, drift", [(800, 120, 500, 0.3), (1500, 400, 700, 0.2)])
-def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, n_points, drift, cg_tol):
+def test_a_step_s_loose_solve_bounds_the_min_norm_point_from_above(k, n_images, n_points, drift, cg_tol, grouped):
     """The joint steps' loose last solves (``STEP_TOLS``, then ``CG_RETRY``) still
     return convex weights, so the norm they report is that of a point of the hull:
-    never below the exact one."""
+    never below the exact one.  With groups of images, the loose solves from zero
+    here run past ``PLAIN_FIRST`` iterations and go on deflated."""
     rng = np.random.default_rng(k)
     obs, grad, obs_image, obs_point, V = _joint_case(rng, k, n_images, n_points, drift)
     w, sq, ok = _nnls(grad, obs_image, obs_point, np.zeros(k))
-    w_loose, sq_loose, ok_loose = _nnls(grad, obs_image, obs_point, np.zeros(k), cg_tol=cg_tol)
+    _, img = np.unique(obs_image, return_inverse=True)
+    group = rng.integers(0, DEFLATE_GROUPS, img.max() + 1)[img] if grouped else None
+    w_loose, sq_loose, ok_loose = _nnls(grad, obs_image, obs_point, np.zeros(k), cg_tol=cg_tol, group=group)
     assert ok and ok_loose
     assert np.all(w_loose >= 0.0) and abs(w_loose.sum() - 1.0) < 1e-12
     assert sq_loose == pytest.approx(float(np.sum((V.T @ w_loose) ** 2)), rel=1e-10, abs=1e-16)

@@ -79,6 +79,13 @@ CG_RETRY = 1e-10
 # iterations to 1e-10 from the last step's weights, 489-598 with 8 groups;
 # 1,971-2,000 to 1e-13, 1,161-1,172)
 DEFLATE_GROUPS = 8
+# The loose solves (CG_LOOSE and looser) run undeflated for this many iterations
+# and, where unfinished, deflated from there: from a warm start near the optimum
+# they finish first (Lund (L)-shaped bands after 200 s: 17-135 iterations a call,
+# 3-6 solves), but further from it they run long (bands of 3,050-3,375 pieces after
+# 45 s, 40 calls: 659 iterations a call at CG_LOOSE undeflated, 162 plain and 217
+# deflated this way, 20.7 ms a call against 30.5 ms; at CG_STEP 791 and 518)
+PLAIN_FIRST = 60
 MAX_PIVOTS = 60  # exchanges of the free set before giving up (to Wolfe)
 BACKUP = 3  # full exchanges allowed without fewer violations before single ones
 
@@ -311,7 +318,8 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group
         makes the loose solve the last one, and above it the exchanges' solves
         stop at ``cg_tol`` too).
     group : (K,) int64 each vector's group of images (:func:`group_images`), or an
-        empty array: the solves tighter than ``CG_LOOSE`` are deflated by the groups.
+        empty array: the solves tighter than ``CG_LOOSE`` are deflated by the groups,
+        the others once they run past ``PLAIN_FIRST`` iterations.
 
     Returns
     -------
@@ -356,7 +364,13 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group
         # an unfinished solve still points the exchanges the right way (the first,
         # with every piece free, can be nearly singular); only a finished one ends
         n_groups = n_deflate if tol < CG_LOOSE else 0
-        converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, n_groups)
+        if n_groups == 0 and n_deflate > 0:  # a loose solve: deflated only once it runs long
+            converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, PLAIN_FIRST, group, 0)
+            if not converged:
+                n_groups = n_deflate
+                converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, n_groups)
+        else:
+            converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, n_groups)
         if not converged and n_groups > 0:  # the deflated solve stalled: on from there without
             converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, 0)
         sigma = _scatter(grad, oi, op, K, y, x)  # from scratch; y is zero off the free set
