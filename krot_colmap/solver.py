@@ -470,7 +470,8 @@ class _Joint:
         scenes, at those that can end near the max; :meth:`exact` evaluates the rest).
         The direction comes from a step solve first, at ``STEP_TOLS[step_level]``:
         loose ones (``CG_LOOSE`` or looser) far from the optimum, where they descend,
-        and one digit tighter after each step whose direction did not, down to
+        and one digit tighter for each retry a step whose direction did not descend
+        took (two where the ``CG_RETRY`` direction did not descend either), down to
         ``CG_STEP`` (where its NNLS path fails, from the loose solve, not from
         Wolfe's algorithm).  Where that does not descend, from a tighter one
         (``CG_RETRY``; where its NNLS path fails, not from Wolfe's algorithm), and

@@ -265,6 +265,7 @@ def _scripted_step(monkeypatch, outcomes, loose, level):
         (0, [(1e-3, True)], True, ["start"], 0),  # it descends: as loose next time
         (0, [(1e-3, False), (1e-3, True)], True, ["start", "retry"], 1),  # one digit tighter
         (1, [(1e-3, False), (1e-3, False), (1e-3, True)], True, ["loose", "retry", "tight"], 2),
+        (0, [(1e-3, False), (1e-3, False), (1e-3, True)], True, ["start", "retry", "tight"], 2),  # a digit a retry
         (0, [(1e-13, False)], True, ["start"], 0),  # certified
         (0, [(1e-3, False)], False, ["start"], 0),  # Wolfe's path: nothing looser to blame
         (1, [(1e-3, True)], True, ["loose"], 1),
@@ -274,7 +275,7 @@ def test_the_step_solves_tighten_after_each_step_that_does_not_descend(
     monkeypatch, level, outcomes, loose, tried, level_after
 ):
     """A solve's step solves start loose (``STEP_TOLS[0]``) and go one digit tighter
-    after each step whose direction did not descend, down to ``CG_STEP``."""
+    for each retry of a step whose direction did not descend, down to ``CG_STEP``."""
     calls, out, level = _scripted_step(monkeypatch, outcomes, loose, level)
     assert calls == tried
     assert out == outcomes[len(tried) - 1]

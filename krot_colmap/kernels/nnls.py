@@ -55,12 +55,12 @@ CG_STEP = 1e-9
 # CG_STEP pays near the optimum, where loose directions often fail to descend.  Far
 # from it they descend and cost a fraction (no deflated solve): a solve's step
 # solves start at the first of STEP_TOLS, looser still (its exchanges then run at
-# that tolerance too), and go one digit tighter at each step whose direction does
-# not descend.  Lund (L)-shaped
-# scene from the default start, 110 s caps alternating in one process: within
-# 0.1 % of the optimum after 90.7 and 97.8 s at CG_STEP throughout, 77.0 and 78.3 s
-# from CG_LOOSE, 72.9 and 70.4 s from 1e-7 (79.1 s from 1e-6); at CG_LOOSE none of
-# its first 80 s of steps retried, then 8-30 % of them
+# that tolerance too), and go one digit tighter at each retry of a step whose
+# direction does not descend.  Lund (L)-shaped scene from the default start, 110 s
+# caps alternating in one process: within 0.1 % of the optimum after 90.7 and
+# 97.8 s at CG_STEP throughout, 77.0 and 78.3 s from CG_LOOSE, 72.9 and 70.4 s from
+# 1e-7 (79.1 s from 1e-6); at CG_LOOSE none of its first 80 s of steps retried,
+# then 8-30 % of them
 STEP_TOLS = (1e-7, CG_LOOSE, CG_STEP)
 # Where a step's loose direction does not descend, the step tries again from a
 # solve at CG_RETRY before the tight one.  The loose weights leave some pieces of
@@ -364,12 +364,11 @@ def min_norm_point_nnls(grad, img, pt, n_img, n_pt, init, weights, cg_tol, group
         # an unfinished solve still points the exchanges the right way (the first,
         # with every piece free, can be nearly singular); only a finished one ends
         n_groups = n_deflate if tol < CG_LOOSE else 0
+        converged = False
         if n_groups == 0 and n_deflate > 0:  # a loose solve: deflated only once it runs long
             converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, PLAIN_FIRST, group, 0)
-            if not converged:
-                n_groups = n_deflate
-                converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, n_groups)
-        else:
+            n_groups = n_deflate
+        if not converged:
             converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, n_groups)
         if not converged and n_groups > 0:  # the deflated solve stalled: on from there without
             converged = _cgls(grad, oi, op, free, n_free, y, x, q, tol, 2 * n_free + 100, group, 0)
