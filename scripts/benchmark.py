@@ -1069,7 +1069,7 @@ def build_rows(res, args):
                 f"{_fmt(ours.get('pure_sweep_s'), 's')}, "
                 f"{_fmt(one['pure_sweep_s'] / ours['pure_sweep_s'] if ours.get('pure_sweep_s') else None, 'x')}); "
                 f"CPU/wall {_fmt(ours['detail'][0].get('cpu_per_wall'))} vs {_fmt(one['detail'][0].get('cpu_per_wall'))}; "
-                f"load average during the run {res['meta'].get('loads', {}).get('tower', 'n/a')}"
+                f"load average before the section {res['meta'].get('probes', {}).get('tower', {}).get('load', 'n/a')}"
                 + _kernel_scaling_txt(tw.get("kernel_scaling"), n_all),
             ))  # fmt: skip
             rows.append(_ratio_row(
@@ -1510,7 +1510,6 @@ def main(argv=None) -> int:
         if name not in sections:
             return
         print(f"[{time.perf_counter() - t_start:7.1f} s] {name} ...", flush=True)
-        res["meta"].setdefault("loads", {})[name] = _loadavg()
         res["meta"].setdefault("probes", {})[name] = machine_probe()
         try:
             res[name] = fn()

@@ -101,7 +101,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
         for a in range(3):
             rhs[3 * c + a] = rhs_slot[c % n_slots, 3 * c + a]
     for c1 in prange(n_free):  # S is symmetric: each upper block, mirrored below the diagonal
-        row1 = _block_index(c1, c1, n_free) - c1
+        row1 = _row_start(c1, n_free)
         for a in range(3):
             for b in range(3):
                 S[3 * c1 + a, 3 * c1 + b] = blocks[row1 + c1, a, b]
@@ -119,6 +119,13 @@ def _block_index(c1, c2, n):
     """Position of the block ``(c1, c2)``, ``c1 <= c2 < n``, among the upper blocks
     stored block row after block row."""
     return c1 * n - (c1 * (c1 - 1)) // 2 + (c2 - c1)
+
+
+@jit
+def _row_start(c1, n):
+    """``_block_index(c1, c1, n) - c1``: block row ``c1`` of the packed upper blocks,
+    offset so that ``_row_start(c1, n) + c2`` is the block ``(c1, c2)``."""
+    return _block_index(c1, c1, n) - c1
 
 
 @jit
@@ -237,7 +244,7 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_sl
             m10 = rows[e1, 3] * H[0, 0] + rows[e1, 4] * H[1, 0] + rows[e1, 5] * H[2, 0]
             m11 = rows[e1, 3] * H[0, 1] + rows[e1, 4] * H[1, 1] + rows[e1, 5] * H[2, 1]
             m12 = rows[e1, 3] * H[0, 2] + rows[e1, 4] * H[1, 2] + rows[e1, 5] * H[2, 2]
-            row1 = _block_index(c1, c1, n_free) - c1  # + c2: the block (c1, c2)
+            row1 = _row_start(c1, n_free)
             for e2 in range(pt_ptr[k], pt_ptr[k + 1]):
                 c2 = col[e2]
                 if c2 < c1:  # the fixed image (-1), or the lower triangle: mirrored below
