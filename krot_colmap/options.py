@@ -16,9 +16,10 @@ class SolverOptions:
     stall_rel : a sweep that lowers the max error by less than this fraction
         counts as a stall and hands over to joint descent steps.
     joint_steps : joint descent steps per stall.
-    cert_eps : relative tolerance of the active set of the certificate; a
-        certificate at ``cert_eps`` bounds the optimum from below by
-        ``(1 - cert_eps)`` times the final max error.
+    cert_eps : relative tolerance of the active set of the certificate.  Zero
+        exactly in the hull at ``cert_eps`` would bound the optimum from below
+        by ``(1 - cert_eps)`` times the final max error; zero within
+        ``cert_tol`` is a numerical test, not that bound (README).
     cert_tol : largest norm of the min-norm point that counts as zero.
     zero_px : a max error at or below this many pixels counts as exact data
         (the optimum is 0; nothing is left to certify).
