@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import clarabel
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -165,23 +166,39 @@ def timed_bisection(arrays, upper, target, time_cap, norm=2, rel_tol=1e-4):
     )  # fmt: skip
 
 
-def track_bound(problem, errors, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=400_000, budget_s=300.0):
+def track_bound(problem, errors, X=None, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=400_000, budget_s=300.0,
+                bisect_rel=1e-4):
     """Prove a solve's max error within ``rel`` of the optimum by a convex lower bound.
 
     Dropping observations can only lower the minimax optimum, so a level that is
     infeasible for the whole tracks of some points is a lower bound for the whole
     problem.  For each ``window`` in turn, the tracks of the points with an error
     within ``window`` of the max (``errors``, the solve's final errors) go to
-    ``reference.certify_within`` (Clarabel): proven when it certifies a level at or
-    above ``max * (1 - rel)`` infeasible; a wider window is tried where the level is
-    feasible for the narrower one or Clarabel is inconclusive, while the subset has
-    at most ``max_obs`` observations and less than ``budget_s`` seconds are spent
-    (each Clarabel solve is capped at a third of it, so one window's tries at most
-    add ``budget_s``).
+    Clarabel (``reference.certify_lower_bound``): proven when it certifies a level
+    at or above ``max * (1 - rel)`` infeasible (the levels ``max * (1 - s rel)``,
+    ``s`` = 1, 0.8, 0.6, are tried in turn: Clarabel can be inconclusive at one
+    level and settle at another a hair away); a wider window is tried where the
+    level is feasible for the narrower one or Clarabel is inconclusive, while the
+    subset has at most ``max_obs`` observations and less than ``budget_s`` seconds
+    are spent (each Clarabel solve is capped at a third of it).
+
+    Once proven, the levels between the proven one and the max are bisected
+    (:func:`grown_level_test`) until the bracket is within ``bisect_rel`` of the
+    max, or the budget or a conclusive answer runs out: ``lower_bound_px`` is the
+    highest level certified infeasible for some set of whole tracks, so a lower
+    bound of the whole problem's optimum, and ``upper_bound_px`` the lowest max of
+    a whole solution found feasible (the solve's own max where none is), so that a
+    run can be timed to within 0.1 % of the optimum itself (``max <= 1.001
+    lower_bound_px``).  ``X`` (the solve's points) starts the triangulations of
+    the bisection's feasibility checks; ``bisect_rel=None`` skips the bisection.
 
     Returns a dict: ``proven`` (True, False where no window proved it, None where
-    no conclusive answer came), ``rel``, ``window``, ``n_points``, ``n_images``,
-    ``n_obs`` (of the last subset tried), ``time_s`` (all tries) and ``tries``.
+    no conclusive answer came), ``rel``, ``value_px`` (the max), ``lower_bound_px``
+    (the highest level certified infeasible; None unless proven), ``upper_bound_px``,
+    ``n_points_grown`` and ``n_obs_grown`` (the tracks of the bisection's last test), ``window``,
+    ``n_points``, ``n_images``, ``n_obs`` (of the last subset tried), ``time_s``
+    (all tries) and ``tries`` (one a window) and ``levels`` (every level tested on
+    the proving subset: level, infeasible (True / False / None), seconds).
     """
     from krot_colmap.kernels.subproblems import points_near
     from krot_colmap.problem import subproblem
@@ -189,10 +206,28 @@ def track_bound(problem, errors, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=40
     ref = load_reference()
     p = problem
     f = float(np.max(errors))
-    out = {"proven": None, "rel": rel, "value_px": f, "tries": []}
+    out = {"proven": None, "rel": rel, "value_px": f, "lower_bound_px": None, "tries": [], "levels": []}
     tic = time.perf_counter()
+
+    def left():
+        return budget_s - (time.perf_counter() - tic)
+
+    def infeasible(sub, level):
+        """True / False from Clarabel at ``level`` on ``sub``; None when inconclusive."""
+        t0 = time.perf_counter()
+        try:
+            ans = bool(ref.certify_lower_bound(
+                sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, level,
+                n_points=sub.n_points, time_limit=max(budget_s / 3, 1.0),
+            ))  # fmt: skip
+        except ref.ReferenceSolverError:
+            ans = None
+        out["levels"].append([level, ans, time.perf_counter() - t0])
+        return ans
+
+    sub = None
     for window in windows:
-        if time.perf_counter() - tic >= budget_s:
+        if left() <= 0:
             break
         keep_point = np.zeros(p.n_points, dtype=bool)
         keep_point[points_near(errors, p.pt_ptr, p.pt_obs, f * (1.0 - window), True)] = True
@@ -202,13 +237,16 @@ def track_bound(problem, errors, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=40
         if sub.n_obs > max_obs:
             break
         t0 = time.perf_counter()
-        try:
-            proven = bool(ref.certify_within(
-                sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, f, rel,
-                n_points=sub.n_points, time_limit=budget_s / 3,
-            ))  # fmt: skip
-        except ref.ReferenceSolverError:
-            proven = None
+        out["levels"] = []
+        proven = None
+        for share in (1.0, 0.8, 0.6):
+            level = f * (1.0 - share * rel)
+            ans = infeasible(sub, level)
+            if ans is not None:
+                proven = ans
+                if ans:
+                    out["lower_bound_px"] = level
+                break
         out.update(window=window, n_points=sub.n_points, n_images=sub.n_images, n_obs=sub.n_obs)
         out["tries"].append({"window": window, "n_obs": sub.n_obs, "proven": proven,
                              "time_s": time.perf_counter() - t0})  # fmt: skip
@@ -216,5 +254,99 @@ def track_bound(problem, errors, rel=1e-3, windows=(0.01, 0.05, 0.2), max_obs=40
             out["proven"] = proven
         if proven:
             break
+    if out["proven"] and bisect_rel is not None:
+        lo, hi = out["lower_bound_px"], f
+        keep = keep_point.copy()
+        while hi - lo > bisect_rel * f and left() > 0:
+            mid = 0.5 * (lo + hi)
+            ans, keep, upper = grown_level_test(p, keep, mid, X, budget_s=left(), levels=out["levels"])
+            if ans is None:
+                break
+            if ans:
+                lo = mid
+            else:
+                hi = upper
+        out["lower_bound_px"] = lo
+        out["upper_bound_px"] = hi
+        out["n_points_grown"] = int(keep.sum())
+        out["n_obs_grown"] = int(keep[p.obs_point].sum())
     out["time_s"] = time.perf_counter() - tic
     return out
+
+
+def grown_level_test(problem, keep_point, level, X=None, budget_s=600.0, levels=None, max_rounds=10):
+    """Is ``level`` below the minimax optimum?  Whole tracks are added until it is decided.
+
+    The whole tracks of the points in ``keep_point`` (and of one point of every
+    image they miss) go to Clarabel at ``level``.  Infeasible there: the level is
+    a certified lower bound of the whole problem (dropping observations can only
+    lower the optimum).  Feasible: every point is triangulated (FDM) with the
+    restricted solution's translations; where no point outside the set exceeds
+    the level, that whole solution's max is an upper bound of the optimum;
+    otherwise the tracks of the points above it join the set and the test runs
+    again, at most ``max_rounds`` times.
+
+    Returns ``(below, keep_point, upper)``: ``below`` True (a lower bound), False
+    (``upper``, the whole solution's max, an upper bound) or None (inconclusive:
+    Clarabel's answer, the rounds or ``budget_s`` ran out); ``keep_point`` the
+    grown set (a superset of the one given).  Each Clarabel solve is appended to
+    ``levels`` as ``[level, infeasible, seconds]``.
+    """
+    from krot_colmap.kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
+    from krot_colmap.kernels.residuals import depths
+    from krot_colmap.kernels.subproblems import intersect_points
+    from krot_colmap.problem import subproblem
+
+    ref = load_reference()
+    p = problem
+    levels = [] if levels is None else levels
+    keep = np.asarray(keep_point, dtype=bool).copy()
+    seen = np.zeros(p.n_images, dtype=bool)
+    seen[p.obs_image[keep[p.obs_point]]] = True
+    for j in np.flatnonzero(~seen):  # every image in the set: its translation is solved
+        if p.cam_ptr[j + 1] > p.cam_ptr[j]:
+            keep[p.obs_point[p.cam_obs[p.cam_ptr[j]]]] = True
+    every = np.arange(p.n_points, dtype=np.int64)
+    fdm = (FDM_EPS_START, FDM_EPS_MIN, FDM_TOL_CENTER, FDM_MAX_ITER)
+    tic = time.perf_counter()
+    for _ in range(max_rounds):
+        left = budget_s - (time.perf_counter() - tic)
+        if left <= 1.0:
+            return None, keep, None
+        keep_image = np.zeros(p.n_images, dtype=bool)
+        keep_image[p.obs_image[keep[p.obs_point]]] = True
+        sub = subproblem(p, keep_image, keep)
+        t0 = time.perf_counter()
+        try:
+            ok, t_s, X_s = ref.feasible(sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, level,
+                                        n_points=sub.n_points, time_limit=left)  # fmt: skip
+        except ref.ReferenceSolverError:
+            levels.append([level, None, time.perf_counter() - t0])
+            return None, keep, None
+        levels.append([level, not ok, time.perf_counter() - t0])
+        if not ok:
+            return True, keep, None
+        t = np.zeros((p.n_images, 3))
+        t[keep_image] = t_s
+        X_all = np.zeros((p.n_points, 3))
+        X_all[keep] = X_s
+        if X is not None:  # the solve's points, moved to the restricted solution's gauge
+            Xk = X[keep]
+            dk = Xk - Xk.mean(0)
+            scale = float((dk * (X_s - X_s.mean(0))).sum() / max((dk * dk).sum(), 1e-300))
+            X_all[~keep] = scale * (X[~keep] - Xk.mean(0)) + X_s.mean(0)
+        # the triangulations' settings are in scene units: mean depth 1 (errors do not change)
+        dep = np.empty(p.n_obs)
+        depths(p.R, p.obs_image, p.obs_point, t, X_all, dep)
+        unit = float(keep[p.obs_point].sum() / dep[keep[p.obs_point]].sum())
+        t = np.ascontiguousarray(t * unit)
+        X_all = np.ascontiguousarray(X_all * unit)
+        f_out = np.empty(p.n_points)
+        iters = np.empty(p.n_points, dtype=np.int64)
+        intersect_points(p.R, p.focal, p.uv, p.obs_image, p.pt_ptr, p.pt_obs, t, X_all, every, 2, *fdm, f_out,
+                         iters, numba.get_num_threads())  # fmt: skip
+        above = ~keep & ~(f_out <= level)
+        if not above.any():
+            return False, keep, float(f_out.max())
+        keep |= above
+    return None, keep, None

@@ -16,8 +16,9 @@ single kernels (a compute-bound loop, the residual evaluation, the Schur system)
 and at all threads, what the machine's other cores give compute-bound code and the solver's;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
 model, each in its own child process (peak RSS per size), each solve's end checked
-against a convex lower bound (Clarabel on the tracks near the max, ``--no-bound``
-skips it); (4) numba compilation, cold
+against a convex bracket of the optimum (Clarabel on whole tracks near the max, cached;
+``--no-bound`` skips it), the solves timed to within 0.1 % of its lower end as Tower's
+are; (4) numba compilation, cold
 and warm CLI runs.  Before each section and at the end, a machine probe times three
 single-thread loops (multiply-adds, a dense LU, a memory stream): a shared machine's
 speed moves with its neighbours, and the probes show how fast it was for each
@@ -158,7 +159,7 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, kee
 
     Returns a dict: total time, time to ``target`` (first sweep whose max is
     ``<= target``), sweeps, certified, final max/mean, per-sweep (time, max), and
-    with ``keep_errors`` the final errors under ``"errors"`` (an array).
+    with ``keep_errors`` the final errors and points under ``"errors"`` and ``"X"`` (arrays).
     """
     from krot_colmap.options import SolverOptions
     from krot_colmap.solver import solve
@@ -202,6 +203,7 @@ def timed_solve(problem, t0, X0, threads, time_cap, max_sweeps, target=None, kee
         out["time_to_target_s"] = hit
     if keep_errors:
         out["errors"] = res.errors
+        out["X"] = res.X
     return out
 
 
@@ -784,6 +786,46 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def scaling_bound(problem, errors, X, spec):
+    """:func:`bench_ref.track_bound` of a scaling solve's end, its lower bound cached.
+
+    The bisected lower bound of a scene's optimum is a property of the problem, so
+    it is kept in ``spec["cache"]/bounds.json`` under the scene's name and the
+    problem's fingerprint; a later run of the same problem checks its own max
+    against the cached bound (``proven`` where ``max <= bound / (1 - rel)``) instead
+    of running Clarabel again.
+    """
+    rel = 1e-3
+    cache_file = Path(spec["cache"]) / "bounds.json" if spec.get("cache") else None
+    key = f"{spec['name']}|{_fingerprint(problem)}"
+    cache = {}
+    if cache_file is not None and cache_file.is_file():
+        try:
+            cache = json.loads(cache_file.read_text())
+        except (OSError, ValueError):
+            cache = {}
+    f = float(np.max(errors))
+    entry = cache.get(key)
+    if entry is not None and entry.get("lower_bound_px") is not None:
+        lb = float(entry["lower_bound_px"])
+        return {**entry, "cached": True, "key": key, "value_px": f, "rel": rel,
+                "proven": f * (1.0 - rel) <= lb, "time_s": 0.0}  # fmt: skip
+    out = bench_ref.track_bound(problem, errors, X, rel=rel, budget_s=spec["bound_cap"])
+    out.update(cached=False, key=key)
+    if cache_file is not None and out.get("lower_bound_px") is not None:
+        cache[key] = {
+            k: out.get(k) for k in ("lower_bound_px", "upper_bound_px", "window", "n_points", "n_images", "n_obs",
+                                    "n_points_grown", "n_obs_grown")
+        }
+        cache[key].update(from_max_px=f, bound_s=out["time_s"],
+                          written=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))  # fmt: skip
+        cache_file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache_file.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(cache, indent=2) + "\n")
+        os.replace(tmp, cache_file)
+    return out
+
+
 def _child(spec_json: str) -> None:
     spec = json.loads(spec_json)
     rss0 = _peak_rss_mb()
@@ -801,14 +843,20 @@ def _child(spec_json: str) -> None:
     init_s = time.perf_counter() - tic
     r = timed_solve(problem, t0, X0, spec["threads"], spec["cap"], spec["max_sweeps"], keep_errors=True)
     r["pure_sweep_s"] = pure_sweep_s(problem, t0, X0, spec["threads"])
+    trace = r.pop("trace")
     final = r.get("max_px")
     if final is not None:
-        r["time_to_final_0.1pct_s"] = next((a for a, b in r["trace"] if b <= final * 1.001), None)
-    r.pop("trace")
+        r["time_to_final_0.1pct_s"] = next((a for a, b in trace if b <= final * 1.001), None)
     errors = r.pop("errors")
+    X = r.pop("X")
     rss = _peak_rss_mb()  # the solve's peak, before Clarabel's
     if spec.get("bound") and np.all(np.isfinite(errors)):
-        r["convex_bound"] = bench_ref.track_bound(problem, errors, budget_s=spec["bound_cap"])
+        r["convex_bound"] = scaling_bound(problem, errors, X, spec)
+    lb = (r.get("convex_bound") or {}).get("lower_bound_px")
+    if lb is not None:
+        # timed like Tower: to within 0.1 % of the optimum, here of its certified lower bound
+        r["optimum_target_px"] = lb * 1.001
+        r["time_to_optimum_s"] = next((a for a, b in trace if b <= lb * 1.001), None)
     res = {
         "name": spec["name"],
         "kind": spec["kind"],
@@ -847,6 +895,7 @@ def bench_scaling(args, data: Path, notes: list[str]):
             max_sweeps=args.max_sweeps,
             bound=not args.no_bound,
             bound_cap=args.bound_cap,
+            cache=str(args.out / "cache"),
         )
         print(f"  scaling {spec['name']} ...", flush=True)
         env = dict(os.environ)
@@ -887,8 +936,18 @@ def _bound_txt(row) -> str:
     if b["proven"] is None:
         return f"inconclusive ({_fmt(b['time_s'], 's')})"
     word = "proven" if b["proven"] else "not proven"
-    return (f"{word}: the tracks of {b['n_points']} points within {b['window']:.0%} of the max "
-            f"({b['n_obs']} obs), {_fmt(b['time_s'], 's')}")
+    lb = b.get("lower_bound_px")
+    if b.get("cached"):
+        ub = b.get("upper_bound_px")
+        ub_txt = f", the optimum <= {ub:.6f} px" if ub is not None else ""
+        return (f"{word}: against the cached lower bound {lb:.6f} px{ub_txt} (whole tracks from an earlier "
+                f"run's end, {b.get('n_obs_grown') or b['n_obs']} obs)")  # fmt: skip
+    txt = (f"{word}: the tracks of {b['n_points']} points within {b['window']:.0%} of the max "
+           f"({b['n_obs']} obs), {_fmt(b['time_s'], 's')}")  # fmt: skip
+    ub = b.get("upper_bound_px")
+    if lb is not None and ub is not None and ub < b["value_px"]:
+        return txt + f"; optimum in [{lb:.6f}, {ub:.6f}] px ({b.get('n_obs_grown')} obs at the end)"
+    return txt + (f"; optimum >= {lb:.6f} px" if lb is not None else "")
 
 
 def _rss_txt(row) -> str:
@@ -1160,17 +1219,7 @@ def build_rows(res, args):
     if sc:
         big = next((r for r in sc["rows"] if r.get("name") == "lund-L-2.0M" and "error" not in r), None)
         if big:
-            total = big["init_s"] + big["time_s"]
-            ok = bool(big.get("certified")) and total < 60 and big["peak_rss_mb"] < 2048
-            rows.append(_ratio_row(
-                "Lund (L)-shaped synthetic (2.0 M obs) to the optimum", total,
-                f"{_fmt(total, 's')} (init {_fmt(big['init_s'], 's')} + solve {_fmt(big['time_s'], 's')}), "
-                f"{_rss_txt(big)} peak",
-                PAPER_LUND_L_SEQ_S, "paper 5,880 s (seq.)", "< 60 s, < 2 GB, certified", _yes(ok),
-                ratio=PAPER_LUND_L_SEQ_S / total,
-                note=f"single run; {big['n_obs']} obs; {big['sweeps']} sweeps, certified {big.get('certified')}, "
-                f"capped {big['capped']}; within 0.1 % of the optimum by a convex lower bound: {_bound_txt(big)}",
-            ))  # fmt: skip
+            rows.append(_lund_row(big))
         fit = sc.get("fit")
         if fit:
             r = fit["ratio_largest_smallest"]
@@ -1205,6 +1254,38 @@ def build_rows(res, args):
                 note="NUMBA_CACHE_DIR = empty temp dir; single run",
             ))  # fmt: skip
     return rows
+
+
+def _lund_row(big):
+    """The Lund (L) target's summary row, timed like Tower's: to within 0.1 % of the optimum.
+
+    The optimum's reference is the convex lower bound of the scene (bisected on the
+    near-max tracks, :func:`scaling_bound`): a certified value, not the run's own
+    end. The target is met when the max came within 0.1 % of it (``max <= 1.001
+    bound``) in under 60 s, init included, with under 2 GB peak; the time to the
+    stationarity certificate is in the row too.
+    """
+    b = big.get("convex_bound") or {}
+    lb = b.get("lower_bound_px")
+    hit = big.get("time_to_optimum_s")
+    total = big["init_s"] + hit if hit is not None else None
+    cert = big["init_s"] + big["time_s"] if big.get("certified") else None
+    ok = total is not None and total < 60 and big["peak_rss_mb"] < 2048
+    if total is None:
+        fig = "not reached" if lb is not None else "no certified lower bound (run without --no-bound)"
+    else:
+        fig = f"{_fmt(total, 's')} (init {_fmt(big['init_s'], 's')} + solve {_fmt(hit, 's')}), {_rss_txt(big)} peak"
+    cert_txt = f"certificate (stationarity) after {_fmt(cert, 's')}" if cert is not None else "not certified"
+    lb_txt = f"{lb:.6f} px" if lb is not None else "—"
+    return _ratio_row(
+        "Lund (L)-shaped synthetic (2.0 M obs) to within 0.1 % of the optimum", total, fig,
+        PAPER_LUND_L_SEQ_S, "paper 5,880 s (seq.)", "< 60 s, < 2 GB", _yes(ok),
+        ratio=PAPER_LUND_L_SEQ_S / total if total else None,
+        note=f"single run; {big['n_obs']} obs; optimum's certified lower bound {lb_txt} "
+        f"({'cached' if b.get('cached') else 'bisected in this run'}), target max <= 1.001 x it; "
+        f"final max {big.get('max_px', float('nan')):.6f} px, {big['sweeps']} sweeps, {cert_txt}, capped {big['capped']}; "
+        f"the end within 0.1 % of the optimum by the convex bound: {_bound_txt(big)}",
+    )  # fmt: skip
 
 
 def _md_table(header, rows):
@@ -1341,21 +1422,27 @@ def to_markdown(res, rows):
         srs = []
         for r in sc["rows"]:
             if "error" in r:
-                srs.append([r["name"], "error", r["error"][:100]] + [""] * 11)
+                srs.append([r["name"], "error", r["error"][:100]] + [""] * 12)
                 continue
             srs.append([r["name"], r["n_obs"], r["n_images"], r["n_points"], _fmt(r["mean_track"]),
                         _fmt(r["init_s"], "s"), _fmt(r["time_s"], "s"), r["sweeps"], _fmt(r["median_sweep_s"], "s"),
-                        _fmt(r.get("pure_sweep_s"), "s"), r.get("certified"), _fmt(r.get("max_px"), "px"),
-                        _rss_txt(r), _bound_txt(r)])  # fmt: skip
+                        _fmt(r.get("pure_sweep_s"), "s"), _fmt(r.get("time_to_optimum_s"), "s"), r.get("certified"),
+                        _fmt(r.get("max_px"), "px"), _rss_txt(r), _bound_txt(r)])  # fmt: skip
         lines.append(_md_table(
             ["scene", "obs", "images", "points", "track", "init", "solve", "sweeps", "median s/sweep (with joint steps)",
-             "plain sweep", "certified", "final max", "peak RSS", "within 0.1 % of the optimum (convex bound)"],
+             "plain sweep", "solve to 0.1 % of the optimum", "certified", "final max", "peak RSS",
+             "within 0.1 % of the optimum (convex bound)"],
             srs,
         ))  # fmt: skip
         lines += ["", "The convex bound drops every observation but the whole tracks of the points with an error near "
                   "the final max (a relaxation: its optimum is at most the problem's), and Clarabel certifies a level "
                   "at or above 0.999 x the max infeasible for them: a proof, not the stationarity test, that the "
-                  "solve ended within 0.1 % of the optimum."]  # fmt: skip
+                  "solve ended within 0.1 % of the optimum. Once proven, the levels between that one and the max are "
+                  "bisected to 1e-4 of the max, each decided by whole tracks added until it is: infeasible for a set "
+                  "of tracks, a lower bound of the optimum; feasible for them with every other point, re-triangulated "
+                  "at their translations, below it, an upper bound (the whole solution's max). The bracket is cached "
+                  "in `cache/bounds.json` by the problem's fingerprint, and \"solve to 0.1 % of the optimum\" is the "
+                  "end of the first sweep whose max is within 1.001 x its lower end, the measure of Tower's solves."]  # fmt: skip
         fit = sc.get("fit")
         if fit:
             lines += ["", f"Linear fit of median sweep time vs observations (synthetic): slope "
@@ -1438,8 +1525,9 @@ def parse_args(argv=None):
     ap.add_argument("--big-cap", type=float, default=300.0, help="seconds for the 1,208-image scaling solve")
     ap.add_argument("--sizes", help="scaling scenes to run (names, comma separated)")
     ap.add_argument("--no-bound", action="store_true", help="skip the convex lower bound of each scaling solve")
-    ap.add_argument("--bound-cap", type=float, default=300.0,
-                    help="seconds for the convex lower bound of one scaling solve (Clarabel on the near-max tracks)")
+    ap.add_argument("--bound-cap", type=float, default=1200.0,
+                    help="seconds for the convex bracket of one scaling solve's optimum (Clarabel on whole tracks "
+                    "near the max; cached in OUT/cache/bounds.json)")
     ap.add_argument("--rebuild", action="store_true", help="only rewrite the tables from OUT/benchmark.json")
     ap.add_argument("--_child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)

@@ -103,8 +103,22 @@ def test_track_bound_proves_the_optimum_and_refuses_the_start():
     at_start = bench_ref.track_bound(problem, start)
     assert at_start["proven"] is False  # every window's level is feasible: the start is not optimal
     assert [t["window"] for t in at_start["tries"]] == [0.01, 0.05, 0.2]
-    done = bench_ref.track_bound(problem, res.errors)
+    done = bench_ref.track_bound(problem, res.errors, res.X)
     assert done["proven"] is True and done["n_obs"] < problem.n_obs
+    # the bisected bracket: above the proving level, within 1e-4, and around the
+    # whole problem's convex optimum (the reference's bracket)
+    f = float(res.errors.max())
+    lb, hi = done["lower_bound_px"], done["upper_bound_px"]
+    assert f * (1 - 1e-3) <= lb < hi <= f and hi - lb <= 1e-4 * f
+    assert [level for level, ans, _ in done["levels"] if ans] and all(
+        level <= lb for level, ans, _ in done["levels"] if ans
+    )  # fmt: skip
+    ref = bench_ref.load_reference()
+    p = problem
+    opt_lo, opt_hi = ref.minimax_optimum(p.R, p.focal, p.uv, p.obs_image, p.obs_point, 2, rel_tol=1e-5,
+                                         upper=f, n_points=p.n_points)  # fmt: skip
+    assert lb <= opt_hi and opt_lo <= hi
+    assert bench_ref.track_bound(problem, res.errors, bisect_rel=None)["lower_bound_px"] < lb
     # the scaling table's words for each answer
     assert benchmark._bound_txt({"convex_bound": done}).startswith("proven: the tracks of ")
     assert benchmark._bound_txt({"convex_bound": at_start}).startswith("not proven: the tracks of ")
@@ -125,3 +139,43 @@ def test_probe_spread_names_the_figure_that_moved_most():
                                                 "kernel": {**probes["kernel"], "load": "0.10 0.10 0.10"}}))
     assert "## Machine" in md and "| kernel | 1 | 10.0 | 5 | 0.10 0.10 0.10 |" in md
     assert "Largest spread: the dense LU speed, 2.50x" in md
+
+
+def test_scaling_bound_is_cached_by_fingerprint_and_times_the_optimum(tmp_path):
+    benchmark = load_script("benchmark")
+    from krot_colmap.init import initial_solution
+    from krot_colmap.options import SolverOptions
+    from krot_colmap.solver import solve
+
+    problem, _, _ = benchmark.bench_synth.synthetic_problem(8, 400, 5.0, seed=0)
+    t0, X0 = initial_solution(problem)
+    res = solve(problem, t0, X0, SolverOptions(norm="2"))
+    spec = {"name": "s", "cache": str(tmp_path / "cache"), "bound_cap": 60.0}
+    first = benchmark.scaling_bound(problem, res.errors, res.X, spec)
+    assert first["proven"] and not first["cached"] and first["lower_bound_px"] is not None
+    again = benchmark.scaling_bound(problem, res.errors, res.X, spec)
+    assert again["cached"] and again["proven"] and again["lower_bound_px"] == first["lower_bound_px"]
+    assert benchmark._bound_txt({"convex_bound": again}).startswith("proven: against the cached lower bound")
+    # a max more than 0.1 % above the cached bound is not proven by it
+    worse = benchmark.scaling_bound(problem, res.errors * 1.002, res.X, spec)
+    assert worse["cached"] and worse["proven"] is False
+    # another problem under the same name does not take the cached bound
+    other, _, _ = benchmark.bench_synth.synthetic_problem(8, 400, 5.0, seed=1)
+    t1, X1 = initial_solution(other)
+    res1 = solve(other, t1, X1, SolverOptions(norm="2"))
+    assert not benchmark.scaling_bound(other, res1.errors, res1.X, spec)["cached"]
+
+
+def test_lund_row_is_timed_to_the_certified_lower_bound():
+    benchmark = load_script("benchmark")
+    big = {"n_obs": 2_000_000, "init_s": 4.0, "time_s": 120.0, "certified": True, "sweeps": 60, "capped": False,
+           "max_px": 1.5282, "peak_rss_mb": 700.0, "rss_method": "VmHWM", "time_to_optimum_s": 40.0,
+           "convex_bound": {"proven": True, "lower_bound_px": 1.5281, "cached": True, "n_points": 10,
+                            "window": 0.01, "n_obs": 100}}  # fmt: skip
+    row = benchmark._lund_row(big)
+    assert row["met"] == "yes" and row["figure_value"] == 44.0
+    assert "1.528100 px" in row["note"] and "certificate (stationarity) after 124 s" in row["note"]
+    assert benchmark._lund_row({**big, "time_to_optimum_s": 57.0})["met"] == "NO"
+    assert benchmark._lund_row({**big, "peak_rss_mb": 2100.0})["met"] == "NO"
+    unbounded = benchmark._lund_row({**big, "convex_bound": None, "time_to_optimum_s": None})
+    assert unbounded["met"] == "NO" and unbounded["figure"].startswith("no certified lower bound")
