@@ -1524,7 +1524,7 @@ def parse_args(argv=None):
     ap.add_argument("--scaling-cap", type=float, default=180.0, help="seconds per scaling solve")
     ap.add_argument("--big-cap", type=float, default=300.0, help="seconds for the 1,208-image scaling solve")
     ap.add_argument("--sizes", help="scaling scenes to run (names, comma separated)")
-    ap.add_argument("--no-bound", action="store_true", help="skip the convex lower bound of each scaling solve")
+    ap.add_argument("--no-bound", action="store_true", help="skip the convex bracket of each scaling solve's optimum (and the time to it)")
     ap.add_argument("--bound-cap", type=float, default=1200.0,
                     help="seconds for the convex bracket of one scaling solve's optimum (Clarabel on whole tracks "
                     "near the max; cached in OUT/cache/bounds.json)")
