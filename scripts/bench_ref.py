@@ -197,11 +197,11 @@ def track_bound(problem, errors, X=None, rel=1e-3, windows=(0.01, 0.05, 0.2), ma
     (the highest level certified infeasible; None unless proven), ``upper_bound_px``,
     ``n_points_grown`` and ``n_obs_grown`` (the tracks of the bisection's last test), ``window``,
     ``n_points``, ``n_images``, ``n_obs`` (of the last subset tried), ``time_s``
-    (all tries) and ``tries`` (one a window) and ``levels`` (every level tested on
-    the proving subset: level, infeasible (True / False / None), seconds).
+    (all tries) and ``tries`` (one a window) and ``levels`` (the proving window's
+    decided level, then each Clarabel solve of the bisection: level, infeasible
+    (True / False / None), seconds).
     """
     from krot_colmap.kernels.subproblems import points_near
-    from krot_colmap.problem import subproblem
 
     ref = load_reference()
     p = problem
@@ -212,41 +212,25 @@ def track_bound(problem, errors, X=None, rel=1e-3, windows=(0.01, 0.05, 0.2), ma
     def left():
         return budget_s - (time.perf_counter() - tic)
 
-    def infeasible(sub, level):
-        """True / False from Clarabel at ``level`` on ``sub``; None when inconclusive."""
-        t0 = time.perf_counter()
-        try:
-            ans = bool(ref.certify_lower_bound(
-                sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, level,
-                n_points=sub.n_points, time_limit=max(budget_s / 3, 1.0),
-            ))  # fmt: skip
-        except ref.ReferenceSolverError:
-            ans = None
-        out["levels"].append([level, ans, time.perf_counter() - t0])
-        return ans
-
-    sub = None
     for window in windows:
         if left() <= 0:
             break
         keep_point = np.zeros(p.n_points, dtype=bool)
         keep_point[points_near(errors, p.pt_ptr, p.pt_obs, f * (1.0 - window), True)] = True
-        keep_image = np.zeros(p.n_images, dtype=bool)
-        keep_image[p.obs_image[keep_point[p.obs_point]]] = True
-        sub = subproblem(p, keep_image, keep_point)
+        _, sub = _tracks_subproblem(p, keep_point)
         if sub.n_obs > max_obs:
             break
         t0 = time.perf_counter()
-        out["levels"] = []
-        proven = None
-        for share in (1.0, 0.8, 0.6):
-            level = f * (1.0 - share * rel)
-            ans = infeasible(sub, level)
-            if ans is not None:
-                proven = ans
-                if ans:
-                    out["lower_bound_px"] = level
-                break
+        try:
+            level, proven = ref.decided_level(
+                sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, f, rel,
+                n_points=sub.n_points, time_limit=budget_s / 3,
+            )  # fmt: skip
+            out["levels"] = [[level, proven, time.perf_counter() - t0]]
+            if proven:
+                out["lower_bound_px"] = level
+        except ref.ReferenceSolverError:
+            proven = None
         out.update(window=window, n_points=sub.n_points, n_images=sub.n_images, n_obs=sub.n_obs)
         out["tries"].append({"window": window, "n_obs": sub.n_obs, "proven": proven,
                              "time_s": time.perf_counter() - t0})  # fmt: skip
@@ -256,7 +240,7 @@ def track_bound(problem, errors, X=None, rel=1e-3, windows=(0.01, 0.05, 0.2), ma
             break
     if out["proven"] and bisect_rel is not None:
         lo, hi = out["lower_bound_px"], f
-        keep = keep_point.copy()
+        keep = keep_point  # grown_level_test returns a grown copy
         while hi - lo > bisect_rel * f and left() > 0:
             mid = 0.5 * (lo + hi)
             ans, keep, upper = grown_level_test(p, keep, mid, X, budget_s=left(), levels=out["levels"])
@@ -272,6 +256,15 @@ def track_bound(problem, errors, X=None, rel=1e-3, windows=(0.01, 0.05, 0.2), ma
         out["n_obs_grown"] = int(keep[p.obs_point].sum())
     out["time_s"] = time.perf_counter() - tic
     return out
+
+
+def _tracks_subproblem(problem, keep_point):
+    """The whole tracks of the points in ``keep_point``: ``(keep_image, subproblem)``."""
+    from krot_colmap.problem import subproblem
+
+    keep_image = np.zeros(problem.n_images, dtype=bool)
+    keep_image[problem.obs_image[keep_point[problem.obs_point]]] = True
+    return keep_image, subproblem(problem, keep_image, keep_point)
 
 
 def grown_level_test(problem, keep_point, level, X=None, budget_s=600.0, levels=None, max_rounds=10):
@@ -295,7 +288,6 @@ def grown_level_test(problem, keep_point, level, X=None, budget_s=600.0, levels=
     from krot_colmap.kernels.fdm import FDM_EPS_MIN, FDM_EPS_START, FDM_MAX_ITER, FDM_TOL_CENTER
     from krot_colmap.kernels.residuals import depths
     from krot_colmap.kernels.subproblems import intersect_points
-    from krot_colmap.problem import subproblem
 
     ref = load_reference()
     p = problem
@@ -313,9 +305,7 @@ def grown_level_test(problem, keep_point, level, X=None, budget_s=600.0, levels=
         left = budget_s - (time.perf_counter() - tic)
         if left <= 1.0:
             return None, keep, None
-        keep_image = np.zeros(p.n_images, dtype=bool)
-        keep_image[p.obs_image[keep[p.obs_point]]] = True
-        sub = subproblem(p, keep_image, keep)
+        keep_image, sub = _tracks_subproblem(p, keep)
         t0 = time.perf_counter()
         try:
             ok, t_s, X_s = ref.feasible(sub.R, sub.focal, sub.uv, sub.obs_image, sub.obs_point, level,

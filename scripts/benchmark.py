@@ -787,13 +787,13 @@ def _peak_rss_mb() -> float:
 
 
 def scaling_bound(problem, errors, X, spec):
-    """:func:`bench_ref.track_bound` of a scaling solve's end, its lower bound cached.
+    """:func:`bench_ref.track_bound` of a scaling solve's end, its bracket cached.
 
-    The bisected lower bound of a scene's optimum is a property of the problem, so
-    it is kept in ``spec["cache"]/bounds.json`` under the scene's name and the
-    problem's fingerprint; a later run of the same problem checks its own max
-    against the cached bound (``proven`` where ``max <= bound / (1 - rel)``) instead
-    of running Clarabel again.
+    The bracket of a scene's optimum is a property of the problem, so it is kept
+    in ``spec["cache"]/bounds.json`` under the scene's name and the problem's
+    fingerprint; a later run of the same problem checks its own max against the
+    cached lower end (``proven`` where ``max <= lower / (1 - rel)``) instead of
+    running Clarabel again.
     """
     rel = 1e-3
     cache_file = Path(spec["cache"]) / "bounds.json" if spec.get("cache") else None
@@ -936,15 +936,13 @@ def _bound_txt(row) -> str:
     if b["proven"] is None:
         return f"inconclusive ({_fmt(b['time_s'], 's')})"
     word = "proven" if b["proven"] else "not proven"
-    lb = b.get("lower_bound_px")
+    lb, ub = b.get("lower_bound_px"), b.get("upper_bound_px")
     if b.get("cached"):
-        ub = b.get("upper_bound_px")
         ub_txt = f", the optimum <= {ub:.6f} px" if ub is not None else ""
         return (f"{word}: against the cached lower bound {lb:.6f} px{ub_txt} (whole tracks from an earlier "
                 f"run's end, {b.get('n_obs_grown') or b['n_obs']} obs)")  # fmt: skip
     txt = (f"{word}: the tracks of {b['n_points']} points within {b['window']:.0%} of the max "
            f"({b['n_obs']} obs), {_fmt(b['time_s'], 's')}")  # fmt: skip
-    ub = b.get("upper_bound_px")
     if lb is not None and ub is not None and ub < b["value_px"]:
         return txt + f"; optimum in [{lb:.6f}, {ub:.6f}] px ({b.get('n_obs_grown')} obs at the end)"
     return txt + (f"; optimum >= {lb:.6f} px" if lb is not None else "")
@@ -1259,9 +1257,8 @@ def build_rows(res, args):
 def _lund_row(big):
     """The Lund (L) target's summary row, timed like Tower's: to within 0.1 % of the optimum.
 
-    The optimum's reference is the convex lower bound of the scene (bisected on the
-    near-max tracks, :func:`scaling_bound`): a certified value, not the run's own
-    end. The target is met when the max came within 0.1 % of it (``max <= 1.001
+    The optimum's reference is the lower end of the scene's certified bracket
+    (:func:`scaling_bound`), not the run's own end. The target is met when the max came within 0.1 % of it (``max <= 1.001
     bound``) in under 60 s, init included, with under 2 GB peak; the time to the
     stationarity certificate is in the row too.
     """

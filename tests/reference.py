@@ -39,6 +39,7 @@ __all__ = [
     "minimax_optimum",
     "certify_lower_bound",
     "certify_within",
+    "decided_level",
     "problem_from_reconstruction",
 ]
 
@@ -401,11 +402,29 @@ def certify_lower_bound(R, focal, uv_norm, obs_image, obs_point, gamma, norm=2, 
 def certify_within(R, focal, uv_norm, obs_image, obs_point, value, rel, norm=2, **kwargs):
     """True when ``value`` is certified to lie within ``rel`` of the minimax optimum.
 
-    That is, the solver proves some level ``>= value * (1 - rel)`` infeasible.
+    That is, the solver proves some level ``>= value * (1 - rel)`` infeasible
+    (:func:`decided_level`).
+
+    Raises
+    ------
+    ReferenceSolverError
+        If the solver is inconclusive at all three levels.
+    """
+    return decided_level(R, focal, uv_norm, obs_image, obs_point, value, rel, norm, **kwargs)[1]
+
+
+def decided_level(R, focal, uv_norm, obs_image, obs_point, value, rel, norm=2, **kwargs):
+    """The first conclusive level near ``value * (1 - rel)`` and whether it is a lower bound.
+
     Clarabel can be inconclusive ("almost" statuses) at one level and settle at
     another a hair away, so the levels ``value * (1 - rel)``, ``value * (1 - 0.8 rel)``
-    and ``value * (1 - 0.6 rel)`` are tried in turn: each proves the claim, the
-    first conclusive one decides (a feasible level answers False).
+    and ``value * (1 - 0.6 rel)`` are tried in turn: the first conclusive one
+    decides.
+
+    Returns
+    -------
+    (level, infeasible) : float, bool
+        ``infeasible`` True: ``level`` is a certified lower bound of the optimum.
 
     Raises
     ------
@@ -414,10 +433,9 @@ def certify_within(R, focal, uv_norm, obs_image, obs_point, value, rel, norm=2, 
     """
     errors = []
     for share in (1.0, 0.8, 0.6):
+        level = value * (1.0 - share * rel)
         try:
-            return certify_lower_bound(
-                R, focal, uv_norm, obs_image, obs_point, value * (1.0 - share * rel), norm, **kwargs
-            )  # fmt: skip
+            return level, certify_lower_bound(R, focal, uv_norm, obs_image, obs_point, level, norm, **kwargs)
         except ReferenceSolverError as exc:
             errors.append(str(exc))
     raise ReferenceSolverError("; ".join(errors))
