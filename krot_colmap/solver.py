@@ -72,6 +72,8 @@ logger = logging.getLogger(__name__)
 # where this many or more are moved.
 SCREEN = 0.05
 SCREEN_MIN = 20_000
+# rounds of the sweep's screened extrapolation before it searches over every observation
+EXTRAPOLATE_ROUNDS = 3
 # the moved observations come from one scan of all (in memory order) where the
 # moved images' and points' lists hold at least 1 / SCAN_SHARE of the observations
 SCAN_SHARE = 8
@@ -162,21 +164,57 @@ def _near_max(p: Problem, err, f: float, window: float, near: bool, all_points):
     return points_near(err, p.pt_ptr, p.pt_obs, lo, near)
 
 
-def _extrapolate(p: Problem, t, X, dt, dX, norm: int, obs: np.ndarray) -> None:
-    """Exact line search along the last sweep's change, in place.
+def _extrapolate(p: Problem, t, X, dt, dX, norm: str, all_obs: np.ndarray) -> np.ndarray:
+    """Exact line search along the last sweep's change, in place, then the scale
+    normalised; returns the errors there.
 
     Block coordinate descent creeps along a valley, each sweep a small step in
-    much the same direction; a step along that direction (over every
-    observation, so the max can only fall) takes the valley at once.
+    much the same direction; a step along that direction takes the valley at
+    once.  The line search runs over the observations within ``SCREEN`` of the
+    max and is checked at its result over all: where none of the others ends
+    above the screened ones' max there, the max fell as far as along the line
+    over every observation (that max is at least the screened one everywhere).
+    Where some do, those near the top there join the screened set and the line
+    search runs again, up to ``EXTRAPOLATE_ROUNDS`` times; after that, and where
+    the set holds half of all observations, it runs over every observation, so
+    the max can only fall.
     """
+    code = NORM_CODES[norm]
+    dt = np.ascontiguousarray(dt)
+    dX = np.ascontiguousarray(dX)
+    err = residuals(p, t, X, norm)
+    f = float(err.max()) if err.size else 0.0
+    screened = np.flatnonzero(err >= f * (1.0 - SCREEN)) if np.isfinite(f) and f > 0.0 else all_obs
+    for _ in range(EXTRAPOLATE_ROUNDS):
+        if 2 * screened.size > err.size:
+            break
+        alpha, f_screen = joint_line_search(
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, screened, code,
+            LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
+        )  # fmt: skip
+        if not (alpha > 0.0 and np.isfinite(f_screen)):
+            # the screened set holds the max: nowhere along the line is it lower
+            _normalise_scale(p, t, X)
+            return residuals(p, t, X, norm)
+        t_try = t + alpha * dt
+        X_try = X + alpha * dX
+        _normalise_scale(p, t_try, X_try)
+        err = residuals(p, t_try, X_try, norm)
+        top = float(err[screened].max())
+        if float(err.max()) <= top:
+            t[:] = t_try
+            X[:] = X_try
+            return err
+        screened = np.union1d(screened, np.flatnonzero(err >= top * (1.0 - SCREEN)))
     alpha, f_new = joint_line_search(
-        p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X,
-        np.ascontiguousarray(dt), np.ascontiguousarray(dX), obs, norm, LS_REL_TOL, LS_MAX_ITER,
-        numba.get_num_threads(),
+        p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, dt, dX, all_obs, code,
+        LS_REL_TOL, LS_MAX_ITER, numba.get_num_threads(),
     )  # fmt: skip
     if alpha > 0.0 and np.isfinite(f_new):
         t += alpha * dt
         X += alpha * dX
+    _normalise_scale(p, t, X)
+    return residuals(p, t, X, norm)
 
 
 class _Joint:
@@ -612,9 +650,10 @@ def solve(
         )  # fmt: skip
         result.fdm_steps += int(it_pts[points].sum() + it_cam.sum())
         if opts.extrapolate:
-            _extrapolate(p, t, X, t - t_prev, X - X_prev, norm, all_obs)
-        _normalise_scale(p, t, X)
-        err = residuals(p, t, X, opts.norm)
+            err = _extrapolate(p, t, X, t - t_prev, X - X_prev, opts.norm, all_obs)
+        else:
+            _normalise_scale(p, t, X)
+            err = residuals(p, t, X, opts.norm)
         f_new = float(err.max())
         stalled = not (f_new < f * (1.0 - opts.stall_rel))
         decrease = max(0.0, (f - f_new) / f) if f > 0.0 else 0.0

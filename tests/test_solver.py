@@ -203,6 +203,62 @@ def test_a_screened_joint_step_is_the_full_line_search_step(monkeypatch, screen)
         np.testing.assert_array_equal(err_s, err_full)
 
 
+def _extrapolated(p, t, X, dt, dX, monkeypatch, screen, rounds):
+    """The sweep's extrapolation from ``(t, X)`` along ``(dt, dX)`` with the given
+    screening settings: ``(t, X, errors, line searches and their sizes)``."""
+    from krot_colmap import solver
+    from krot_colmap.kernels.joint import joint_line_search as search
+
+    monkeypatch.setattr(solver, "SCREEN", screen)
+    monkeypatch.setattr(solver, "EXTRAPOLATE_ROUNDS", rounds)
+    sizes = []
+
+    def counted(*args):
+        sizes.append(args[9].size)
+        return search(*args)
+
+    monkeypatch.setattr(solver, "joint_line_search", counted)
+    t, X = t.copy(), X.copy()
+    err = solver._extrapolate(p, t, X, dt, dX, "2", np.arange(p.n_obs, dtype=np.int64))
+    return t, X, err, sizes
+
+
+@pytest.mark.parametrize("screen, rounds", [(0.05, 3), (1e-9, 3), (1e-9, 0)])
+def test_the_screened_extrapolation_lowers_the_max_as_far_as_the_line_over_all(monkeypatch, screen, rounds):
+    """The line search along a sweep's change over the observations near the max,
+    grown by those that end near the top and checked over all, lowers the max as far as
+    the line search over every observation, down to the least max along the line
+    (reference residuals on a grid); with no rounds left it is the full line search."""
+    ex = extract(read_model(SAMPLES / "sacre-coeur"))
+    p = ex.problem
+    t0, X0 = initial_solution(p)
+    one = solve(p, t0, X0, SolverOptions(max_sweeps=1, extrapolate=False, global_steps=0))
+    two = solve(p, t0, X0, SolverOptions(max_sweeps=2, extrapolate=False, global_steps=0))
+    t, X = one.t, one.X
+    dt, dX = two.t - t, two.X - X
+    n = p.n_obs
+    t_f, X_f, err_f, sizes_f = _extrapolated(p, t, X, dt, dX, monkeypatch, screen, 0)
+    t_s, X_s, err_s, sizes_s = _extrapolated(p, t, X, dt, dX, monkeypatch, screen, rounds)
+    assert sizes_f == [n]
+    if rounds == 0:
+        assert sizes_s == [n]
+        np.testing.assert_array_equal(t_s, t_f)
+        np.testing.assert_array_equal(err_s, err_f)
+    else:
+        # the set grows by the observations that end near the top, and here it ends
+        # holding the max without the line search over all
+        assert 2 <= len(sizes_s) <= rounds and sizes_s == sorted(sizes_s) and sizes_s[-1] < n // 2
+    np.testing.assert_allclose(err_s, reference.residuals(*_args(p), t_s, X_s), rtol=1e-12, atol=1e-12)
+    f0 = float(reference.residuals(*_args(p), t, X).max())
+    assert err_s.max() <= f0
+    assert err_s.max() == pytest.approx(err_f.max(), rel=1e-8)
+    # the least max along the line on a grid (the line search's step lies in it)
+    reach = 4.0 * max(float(np.abs(t_s - t).max() / max(np.abs(dt).max(), 1e-300)), 1.0)
+    grid = [float(reference.residuals(*_args(p), t + a * dt, X + a * dX).max()) for a in np.linspace(0.0, reach, 801)]
+    assert err_s.max() <= min(grid) * (1.0 + 1e-9)
+    assert err_s.max() < f0 * (1.0 - 1e-6)  # the line does lower the max here
+
+
 @pytest.mark.parametrize(
     "outcomes, loose, tried",
     [
