@@ -70,9 +70,18 @@ def weighted_linear_solve(
 
 
 def linear_solve(
-    problem: Problem, fixed_image: int = 0, reweight_iters: int = 2
+    problem: Problem, fixed_image: int = 0, reweight_iters: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """Linear least-squares start with ``t[fixed_image] = 0`` and mean depth 1.
+
+    The unweighted solve, then ``reweight_iters`` solves weighted by the inverse
+    depths of the previous one.  One is enough: a second left the start's max
+    error the same to 0.1 % on Tower (7.772 px against 7.771), lund-street, sacre-coeur
+    and crane-mast, and cost the Lund (L)-shaped synthetic 1.8 s and 3.7 s in two
+    runs, a third to a half of its start (each solve a Schur complement of 3,621
+    translations).  Without any,
+    the start's max is 1.15-2.3x higher on those models (lund-street: 8.17 px
+    against 3.50).
 
     Returns
     -------
