@@ -14,7 +14,12 @@ class SolverOptions:
     norm : "2", "1" or "inf", the p of the pixel error norm.
     max_sweeps : cap on resection-intersection sweeps.
     stall_rel : a sweep that lowers the max error by less than this fraction
-        counts as a stall and hands over to joint descent steps.
+        counts as a stall and hands over to joint descent steps.  The first
+        joint steps gain far more than the sweeps that still clear 0.1 %
+        (Lund (L)-shaped: 1.5624 to 1.5478 px in about 1 s, where each sweep
+        before it gained about 0.002 px in 0.35 s); at 3e-3 that scene reaches
+        0.1 % of its optimum after 31 sweeps and 2,044 joint steps instead of 39
+        and 2,038 at 1e-3, Tower from ``paper_init`` after 6 sweeps instead of 8.
     joint_steps : joint descent steps per stall.
     cert_eps : relative tolerance of the active set of the certificate.  Zero
         exactly in the hull at ``cert_eps`` would bound the optimum from below
@@ -63,7 +68,7 @@ class SolverOptions:
 
     norm: str = "2"
     max_sweeps: int = 500
-    stall_rel: float = 1e-3
+    stall_rel: float = 3e-3
     joint_steps: int = 100
     cert_eps: float = 5e-4
     cert_tol: float = 4e-5
