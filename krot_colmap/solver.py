@@ -23,7 +23,7 @@ import numpy as np
 from .align import camera_centers
 from .global_step import lawson_steps
 from .kernels import joint as joint_kernels
-from .kernels.band import pool_band, pool_update, screen_positions
+from .kernels.band import pool_band, pool_update, screen_positions, stamp, stamped_max
 from .kernels.drift import (
     add_drift,
     dirty_moved,
@@ -243,6 +243,10 @@ class _Joint:
         self.pool_thresh = np.inf
         self.pool_err = None
         self.err_try = np.empty(0)  # scratch of the screened line search
+        # marks of the screened observations, to find them among those evaluated after a step
+        self.screen_mark = np.zeros(problem.n_obs, dtype=np.int32)
+        self.screen_tag = 0
+        self.screen_reevaluated = 0  # screened steps whose screened errors were evaluated again
         self.screened = 0
         self.screen_misses = 0
         # the drift reference (kernels/drift.py), valid for the array self.ref_err:
@@ -400,13 +404,9 @@ class _Joint:
                 self.err_try = np.empty(changed.size)
             new = self.err_try[: changed.size]
             reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, changed, new)
-            if changed is cand:
-                new_s = new[pos]
-            else:
-                new_s = np.empty(screened.size)
-                reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, screened, new_s)
             f_new = float(new.max())
-        if changed is None or not (np.isfinite(f_new) and f_new <= float(new_s.max())):
+            f_s = self._screened_max(t, X, cand, pos, screened, changed, new)
+        if changed is None or not (np.isfinite(f_new) and f_new <= f_s):
             # another observation set the max (not the exact step), or not covered: undone
             t[images], X[points], self.dt[images], self.dX[points], self.drift[images] = saved
             if changed is None:
@@ -417,6 +417,23 @@ class _Joint:
         scatter_values(err, changed, new)
         self.screened += 1
         return f_new, changed
+
+    def _screened_max(self, t, X, cand, pos, screened, changed, new):
+        """The max of the screened observations' errors after the step, from ``new``
+        (the errors of ``changed``) where ``changed`` holds each of them once, else
+        evaluated again."""
+        if changed is cand:
+            return float(new[pos].max())
+        self.screen_tag += 1
+        stamp(screened, self.screen_mark, self.screen_tag)
+        f_s, found = stamped_max(changed, new, self.screen_mark, self.screen_tag)
+        if found == screened.size:
+            return float(f_s)
+        p = self.p
+        self.screen_reevaluated += 1
+        new_s = np.empty(screened.size)
+        reprojection_errors_of(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, self.norm, screened, new_s)
+        return float(new_s.max())
 
     def _reference(self, t, X, err):
         """Build the drift reference at ``(t, X)``; ``err`` must be exact everywhere."""

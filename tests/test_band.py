@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from krot_colmap.kernels.band import pool_band, pool_update
+from krot_colmap.kernels.band import pool_band, pool_update, stamp, stamped_max
 
 
 def _full_band(err, eps):
@@ -87,3 +87,24 @@ def test_solve_with_the_pool_equals_solve_with_full_scans(monkeypatch):
     np.testing.assert_array_equal(scans.t, with_pool.t)
     np.testing.assert_array_equal(scans.X, with_pool.X)
     np.testing.assert_array_equal(scans.errors, with_pool.errors)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_stamped_max_is_the_max_over_the_stamped_observations(seed):
+    """The max of the values of the stamped observations among ``obs`` and how many
+    there are, against numpy; NaN where one of them is NaN, -inf for none."""
+    rng = np.random.default_rng(seed)
+    n = 3000
+    mark = np.zeros(n, dtype=np.int32)
+    for tag in range(1, 6):
+        obs = rng.choice(n, 800, replace=False).astype(np.int64)
+        values = rng.normal(size=obs.size)
+        chosen = rng.choice(n, 300, replace=False).astype(np.int64)
+        stamp(chosen, mark, tag)
+        inside = np.isin(obs, chosen)
+        got, count = stamped_max(obs, values, mark, tag)
+        assert count == int(inside.sum()) > 0
+        assert got == values[inside].max()
+        values[np.flatnonzero(inside)[0]] = np.nan
+        assert np.isnan(stamped_max(obs, values, mark, tag)[0])
+        assert stamped_max(obs, values, mark, tag + 1) == (-np.inf, 0)

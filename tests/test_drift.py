@@ -215,4 +215,7 @@ def test_a_synthetic_solve_with_unevaluated_errors_is_the_same_bit_for_bit(monke
     plain, drift, joint = _solve_both(monkeypatch, p, t0, X0, SolverOptions(max_sweeps=40))
     _assert_same(plain, drift)
     assert joint.drift_steps > 20 and joint.unevaluated > 10 * joint.drift_steps
+    # the screened observations are among those evaluated after each step (their
+    # windows only grow with the drift): their max is read from those errors
+    assert joint.screen_reevaluated == 0
     np.testing.assert_array_equal(drift.errors, residuals(p, drift.t, drift.X))

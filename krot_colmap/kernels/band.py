@@ -13,6 +13,8 @@ threshold the pool gives the same maximum and band as the full scan.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._jit import jit
@@ -41,6 +43,42 @@ def screen_positions(err, obs, thresh):
             out[k] = r
             k += 1
     return out
+
+
+@jit
+def stamp(obs, mark, tag):
+    """``mark[obs] = tag``.  obs : (m,) int64.  mark : (n_obs,) int32.  tag : int."""
+    for r in range(obs.shape[0]):
+        mark[obs[r]] = tag
+
+
+@jit
+def stamped_max(obs, values, mark, tag):
+    """The max of ``values[r]`` over the ``r`` with ``mark[obs[r]] == tag``, and their count.
+
+    Parameters
+    ----------
+    obs : (m,) int64 observations.  values : (m,) float64, one per entry of ``obs``.
+    mark : (n_obs,) int32 (:func:`stamp`).  tag : int.
+
+    Returns
+    -------
+    (max, count) : ``-inf`` for none; NaN where one of them is NaN (as numpy's max).
+    """
+    best = -np.inf
+    count = 0
+    nan = False
+    for r in range(obs.shape[0]):
+        if mark[obs[r]] == tag:
+            count += 1
+            v = values[r]
+            if v > best:
+                best = v
+            elif math.isnan(v):
+                nan = True
+    if nan:
+        best = np.nan
+    return best, count
 
 
 @jit
