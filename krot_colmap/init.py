@@ -76,12 +76,11 @@ def linear_solve(
 
     The unweighted solve, then ``reweight_iters`` solves weighted by the inverse
     depths of the previous one.  One is enough: a second left the start's max
-    error the same to 0.1 % on Tower (7.772 px against 7.771), lund-street, sacre-coeur
-    and crane-mast, and cost the Lund (L)-shaped synthetic 1.8 s and 3.7 s in two
-    runs, a third to a half of its start (each solve a Schur complement of 3,621
-    translations).  Without any,
-    the start's max is 1.15-2.3x higher on those models (lund-street: 8.17 px
-    against 3.50).
+    error the same to 0.1 % on Tower (7.772 px against 7.771), lund-street,
+    sacre-coeur and crane-mast, and cost the Lund (L)-shaped synthetic 1.8 s and
+    3.7 s in two runs, a third to a half of its start (each solve a Schur
+    complement of 3,621 translations).  Without any, the start's max is
+    1.15-2.3x higher on those models (lund-street: 8.17 px against 3.50).
 
     Returns
     -------
