@@ -709,11 +709,13 @@ def _max_piece_every(u0, u1, z, w, norm, alpha):
 
 @pytest.mark.parametrize("norm", NORMS, ids=NORM_IDS)
 def test_max_piece_takes_the_slope_only_where_needed_and_gives_the_same_numbers(norm):
-    """``max_piece_in`` computes a slope only for a piece at or above the max so far:
-    the same value, slope and piece, bit for bit, as evaluating every piece, with
-    ties in value (repeated residuals) broken by the larger slope, then the first."""
+    """``max_piece_in`` computes a slope only for a piece at or above the max so far,
+    and (2-norm) a value only where the squared numerator can reach it: the same
+    value, slope and piece, bit for bit, as evaluating every piece, with ties in
+    value (repeated residuals) broken by the larger slope, then the first, and
+    near-ties (a residual scaled by ``1 -+ 1e-15 .. 1e-11``) left to the exact values."""
     rng = np.random.default_rng(730 + norm)
-    for trial in range(200):
+    for trial in range(300):
         n = int(rng.integers(1, 15))
         u0 = rng.standard_normal((n, 2))
         u1 = rng.standard_normal((n, 2))
@@ -724,6 +726,11 @@ def test_max_piece_takes_the_slope_only_where_needed_and_gives_the_same_numbers(
             dst = rng.integers(0, n, n // 2)
             u0[dst], z[dst] = u0[src], z[src]
             u1[dst[::2]], w[dst[::2]] = u1[src[::2]], w[src[::2]]
+        if trial % 3 == 2:  # near-ties, within and around the shortcut's margin
+            src = rng.integers(0, n, n // 2 + 1)
+            dst = rng.integers(0, n, n // 2 + 1)
+            scale = 1.0 + rng.choice([-1.0, 1.0], dst.size) * 10.0 ** rng.uniform(-15, -11, dst.size)
+            u0[dst], u1[dst], z[dst], w[dst] = u0[src] * scale[:, None], u1[src] * scale[:, None], z[src], w[src]
         for alpha in (0.0, float(rng.uniform(0.0, 0.5)), 10.0):
             got = line_search.max_piece_in(u0, u1, z, w, 0, n, norm, alpha)
             assert got == _max_piece_every(u0, u1, z, w, norm, alpha)

@@ -209,3 +209,25 @@ def test_max_outside_and_drop_match_numpy(norm):
     np.testing.assert_array_equal(act[:3], [7, 9, 1])
     np.testing.assert_allclose(lam[:3], np.array([0.5, 0.4, 0.3]) / 1.2)
 
+
+
+def test_below_is_the_exact_comparison_where_it_answers():
+    """``_below`` (the polish's scans skip a 2-norm residual by its squared
+    numerator) may only say "below" where the exact value is below the limit,
+    including near-ties and points behind the camera (never "below" there)."""
+    rng = np.random.default_rng(911)
+    said = 0
+    for _ in range(300):
+        A, b, c, d, x_true = point_problem(rng, int(rng.integers(2, 10)), 2.0)
+        x = x_true + 0.3 * rng.standard_normal(3)
+        for i in range(len(d)):
+            u = A[i] @ x + b[i]
+            z = c[i] @ x + d[i]
+            exact = np.hypot(u[0], u[1]) / z if z > 0 else np.inf
+            for rel in (0.0, 1e-15, -1e-15, 1e-13, -1e-13, 1e-11, -1e-11, 0.3, -0.3):
+                lim = abs(exact) * (1.0 + rel) if np.isfinite(exact) and exact != 0 else 1.0
+                if kkt._below(A, b, c, d, x, i, lim):
+                    said += 1
+                    assert np.linalg.norm(u) / z < lim
+                    assert z > 0
+    assert said > 0

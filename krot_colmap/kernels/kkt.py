@@ -10,8 +10,10 @@ the solution of the KKT system of those pieces,
 ``4 + m`` equations in ``(x, gamma, lam)`` for ``m <= 4`` pieces, which Newton's
 method solves in a few steps.  The active set changes as soon as an iterate
 shows it wrong (a clearly negative multiplier leaves, a piece above gamma
-joins), and a Newton step that grows instead of shrinking ends the try.  The
-result is accepted only if every multiplier
+joins), and a Newton step that grows instead of shrinking ends the try, as does
+a ``gamma`` outside ``[0, 2 f]`` (the optimum lies in ``[0, f]``, ``f`` the max at
+the start: on Tower's triangulations this halved the Newton steps of failed
+tries).  The result is accepted only if every multiplier
 is non-negative, every other piece lies below ``gamma`` and the max did not
 rise: then ``x`` is a KKT point of the max of pseudo-convex pieces, hence its
 global minimum.  Otherwise the caller goes on with FDM.
@@ -83,18 +85,20 @@ def _piece(A, b, c, d, x, norm, i, q, g, H):
     r, s1, s2, nu, z = _piece_parts(A, b, c, d, x, norm, i, q)
     if not (r > -np.inf and r < np.inf):
         return r
+    iz = 1.0 / z
     for a in range(3):
-        g[a] = (s1 * A[i, 0, a] + s2 * A[i, 1, a] - r * c[i, a]) / z
+        g[a] = (s1 * A[i, 0, a] + s2 * A[i, 1, a] - r * c[i, a]) * iz
     for a in range(3):
         for e in range(3):
-            H[a, e] = -(g[a] * c[i, e] + c[i, a] * g[e]) / z
+            H[a, e] = -(g[a] * c[i, e] + c[i, a] * g[e]) * iz
     if norm == 2:
         # A^T (I - s s^T) A = w w^T with w = A^T (-s2, s1) (the 2x2 projector's rank 1)
+        inz = iz / nu
         for a in range(3):
             wa = -s2 * A[i, 0, a] + s1 * A[i, 1, a]
             for e in range(3):
                 we = -s2 * A[i, 0, e] + s1 * A[i, 1, e]
-                H[a, e] += wa * we / (nu * z)
+                H[a, e] += wa * we * inz
     return r
 
 
@@ -133,6 +137,17 @@ def _solve_small(M, v, N):
 
 
 @jit
+def _below(A, b, c, d, x, i, lim):
+    """Whether row ``i``'s 2-norm residual at ``x`` is surely below ``lim > 0``
+    (its square against ``(lim z)^2``, with a margin for rounding; False behind the camera)."""
+    u0, u1, z = row_at(A, b, c, d, i, x[0], x[1], x[2])
+    if not z > 0.0:
+        return False
+    e = lim * z
+    return u0 * u0 + u1 * u1 < e * e * (1.0 - 1e-12)
+
+
+@jit
 def _max_outside(A, b, c, d, n, x, norm, act, m, P):
     """The pieces at ``x`` against the active set ``act[:m]``.
 
@@ -145,6 +160,12 @@ def _max_outside(A, b, c, d, n, x, norm, act, m, P):
     f_out = -np.inf
     arg = -1
     for i in range(n):
+        if norm == 2 and f_out > 0.0 and _below(A, b, c, d, x, i, f_out):
+            inside = False
+            for k in range(m):
+                inside = inside or act[k] == i
+            if not inside:
+                continue
         for q in range(P):
             v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
             f_all = max(f_all, v)
@@ -224,6 +245,8 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
     val[:] = -np.inf
     thresh = f * (1.0 - band)
     for i in range(n):
+        if norm == 2 and _below(A, b, c, d, x, i, max(thresh, val[MAX_ACTIVE - 1])):
+            continue
         for q in range(P):
             pv = _piece_parts(A, b, c, d, x, norm, i, q)[0]
             if pv < thresh or pv <= val[MAX_ACTIVE - 1]:
@@ -289,6 +312,9 @@ def kkt_polish(A, b, c, d, n, x, norm, f, band):
         for a in range(3):
             xn[a] += v[a]
         gam += v[3]
+        if not (0.0 <= gam <= 2.0 * f):
+            # the max of the pieces at the optimum lies in [0, f]: far out of it, Newton is lost
+            return np.nan, steps
         for k in range(m):
             lam[k] += v[4 + k]
         worst = 0

@@ -63,6 +63,15 @@ def max_piece_in(u0, u1, z, w, start, stop, norm, alpha):
         den = z[i] + alpha * w[i]
         if den <= 0.0:
             return np.inf, np.inf, -1, 0
+        if norm == 2 and fmax > 0.0:
+            # no square root or division where the squared numerator is surely below
+            # (fmax den)^2: that piece cannot be the maximal one (Tower triangulations:
+            # 2.5 % less time)
+            v1 = u0[i, 0] + alpha * u1[i, 0]
+            v2 = u0[i, 1] + alpha * u1[i, 1]
+            lim = fmax * den
+            if v1 * v1 + v2 * v2 < lim * lim * (1.0 - 1e-12):
+                continue
         for q in range(P):
             # the value first, and the slope (two more divisions) only where the piece
             # can be the maximal one: the numbers of :func:`_piece` where they are used
