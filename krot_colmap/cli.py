@@ -243,9 +243,11 @@ def _run_solve(args: argparse.Namespace) -> int:
         with _redirect(bar):
             report = solve_model(
                 args.input_model, args.output_dir, opts,
-                progress=bar.sweep if bar else None, step=_interrupts.checked(bar.step if bar else None),
+                progress=_interrupts.checked_sweep(bar.sweep if bar else None),
+                step=_interrupts.checked(bar.step if bar else None),
             )  # fmt: skip
     finally:
+        _interrupts.deferring = False
         if bar is not None:
             bar.close()
     if not args.quiet:
@@ -275,9 +277,12 @@ def _run_report(args: argparse.Namespace) -> int:
         with _redirect(bar):
             result = report_model(
                 args.model, args.reference, args.images, args.out, norm=args.norm,
-                num_overlays=args.num_overlays, overwrite=args.overwrite, step=bar.step if bar else None,
+                num_overlays=args.num_overlays, overwrite=args.overwrite,
+                step=_interrupts.checked(bar.step if bar else None),
             )  # fmt: skip
+        _interrupts.check()  # one deferred during the last step
     finally:
+        _interrupts.deferring = False
         if bar is not None:
             bar.close()
     print(format_report(result))
@@ -385,19 +390,34 @@ def _compares_with_open3d(args: argparse.Namespace) -> bool:
 
 
 class _Interrupts:
-    """The command's Ctrl-C, seen even where a callback swallowed it.
+    """The command's Ctrl-C: raised where it is safe, seen even where a callback swallowed it.
+
+    A KeyboardInterrupt raised inside numba's dispatcher, as a kernel is loaded
+    from the cache on its first call in the process, can leave it half-built; the
+    command then died with SIGSEGV instead of its one line (one test run in
+    many).  So from :meth:`install` until the first step (the imports of numba
+    and pycolmap: a KeyboardInterrupt inside an import gave a traceback) and
+    during the steps that call kernels (:attr:`DEFERRED`: reading, the start,
+    the sweeps, the report's statistics) the first SIGINT is only recorded, and
+    raised at the next safe point: the end of a sweep or the start of the next
+    step (:meth:`checked`).  A second SIGINT raises at once.  In the
+    other steps (the writing, open3d, bundle adjustment, the overlays) it is
+    raised at once, as Python's own handler does.
 
     A Ctrl-C during numba's compilation (the first run with an empty cache) can
     land in a ctypes callback of llvmlite, which prints the KeyboardInterrupt as
     "Exception ignored" with its traceback and drops it; numba then fails with an
     unrelated error ("no compiled object yet"), and an object the interrupt left
     half-built prints another one from its destructor.  :meth:`install` records
-    every SIGINT before raising it, and keeps those reports off stderr: the
-    command's own line says it was interrupted.
+    every SIGINT, and keeps those reports off stderr: the command's own line says
+    it was interrupted.
     """
+
+    DEFERRED = ("reading", "init", "sweeps", "statistics", "reading the reference")
 
     def __init__(self) -> None:
         self.seen = False
+        self.deferring = False
 
     def install(self) -> None:
         """Take SIGINT (unless it is ignored: a run in the background) and the unraisable hook."""
@@ -406,21 +426,49 @@ class _Interrupts:
         if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
             signal.signal(signal.SIGINT, self._on_sigint)
         sys.unraisablehook = self._hook(sys.unraisablehook)
+        self.deferring = True  # the imports, up to the first step
+
+    def finished(self) -> None:
+        """The command's work is done (its output written or refused): a Ctrl-C from
+        now on, as its helpers stop, changes nothing and is ignored."""
+        import signal
+
+        if signal.getsignal(signal.SIGINT) == self._on_sigint:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def check(self) -> None:
+        """A safe point: raise the Ctrl-C recorded so far (deferred, or swallowed by a callback)."""
+        if self.seen:
+            raise KeyboardInterrupt
 
     def checked(self, step):
-        """``step`` (or nothing) after raising a Ctrl-C that a callback swallowed: as
-        each step of the command starts, the model's writing among them."""
+        """``step(name)`` (or nothing) after :meth:`check`: as each step of the command
+        starts, the model's writing among them; it defers a Ctrl-C during the
+        :attr:`DEFERRED` steps."""
 
-        def call(*args) -> None:
-            if self.seen:
-                raise KeyboardInterrupt
+        def call(name) -> None:
+            self.check()
+            self.deferring = name in self.DEFERRED
             if step is not None:
-                step(*args)
+                step(name)
+
+        return call
+
+    def checked_sweep(self, progress):
+        """``progress(sweep, max_error)`` (or nothing) after :meth:`check`: the end of each sweep."""
+
+        def call(sweep, max_error) -> None:
+            self.check()
+            if progress is not None:
+                progress(sweep, max_error)
 
         return call
 
     def _on_sigint(self, signum, frame) -> None:
+        first = not self.seen
         self.seen = True
+        if first and self.deferring:
+            return  # raised at the next safe point
         raise KeyboardInterrupt
 
     def _hook(self, previous):
@@ -459,6 +507,7 @@ def entrypoint() -> None:
     with prefetched(_compares_with_open3d(args)):
         _numba_without_probes()
         code = run(args)
+        _interrupts.finished()  # before the open3d child is stopped
     _exit_now(code)
 
 

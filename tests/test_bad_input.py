@@ -256,3 +256,33 @@ def test_a_ctrl_c_that_a_callback_swallowed_still_ends_the_command(tmp_path, mon
     quiet.seen = True
     quiet._hook(reports.append)(other)
     assert reports == [other]
+
+
+def test_a_ctrl_c_in_the_solve_waits_for_a_safe_point_and_a_second_one_does_not():
+    """During the steps that call kernels the first SIGINT is only recorded (raised
+    inside numba's dispatcher it could crash the process), and raised at the next
+    safe point: the end of a sweep or the start of a step.  A second one, or one in
+    another step (the writing), raises at once."""
+    from krot_colmap import cli
+
+    seen = cli._Interrupts()
+    step = seen.checked(None)
+    sweep = seen.checked_sweep(None)
+    step("sweeps")
+    seen._on_sigint(signal.SIGINT, None)  # deferred: returns
+    assert seen.seen
+    with pytest.raises(KeyboardInterrupt):
+        sweep(1, 2.0)
+    with pytest.raises(KeyboardInterrupt):
+        step("writing the model")
+    with pytest.raises(KeyboardInterrupt):
+        seen._on_sigint(signal.SIGINT, None)  # the second one
+
+    seen = cli._Interrupts()
+    step = seen.checked(None)
+    step("init")
+    sweep = seen.checked_sweep(None)
+    sweep(1, 2.0)  # nothing recorded: goes on
+    step("writing the model")
+    with pytest.raises(KeyboardInterrupt):
+        seen._on_sigint(signal.SIGINT, None)  # not a deferred step: at once
