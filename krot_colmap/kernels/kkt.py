@@ -160,18 +160,14 @@ def _max_outside(A, b, c, d, n, x, norm, act, m, P):
     f_out = -np.inf
     arg = -1
     for i in range(n):
-        if norm == 2 and f_out > 0.0 and _below(A, b, c, d, x, i, f_out):
-            inside = False
-            for k in range(m):
-                inside = inside or act[k] == i
-            if not inside:
-                continue
         for q in range(P):
-            v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
-            f_all = max(f_all, v)
             inside = False
             for k in range(m):
                 inside = inside or act[k] == i * P + q
+            if not inside and norm == 2 and f_out > 0.0 and _below(A, b, c, d, x, i, f_out):
+                continue  # below the others' max so far: changes none of the three
+            v = _piece_parts(A, b, c, d, x, norm, i, q)[0]
+            f_all = max(f_all, v)
             if inside:
                 f_in_min = min(f_in_min, v)
             elif v > f_out:
