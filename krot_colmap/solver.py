@@ -147,6 +147,12 @@ def _normalise_scale(problem: Problem, t: np.ndarray, X: np.ndarray) -> None:
         X /= mean
 
 
+def _normalised_errors(problem: Problem, t: np.ndarray, X: np.ndarray, norm: str) -> np.ndarray:
+    """:func:`_normalise_scale` in place, then the (n_obs,) errors there."""
+    _normalise_scale(problem, t, X)
+    return residuals(problem, t, X, norm)
+
+
 def _window_floor(f: float, window: float) -> float:
     """The lowest error within ``window`` of the max ``f``; ``-inf`` (every error)
     where the window is 1 or more or ``f`` is not finite and positive."""
@@ -194,12 +200,10 @@ def _extrapolate(p: Problem, t, X, dt, dX, norm: str, all_obs: np.ndarray) -> np
         )  # fmt: skip
         if not (alpha > 0.0 and np.isfinite(f_screen)):
             # the screened set holds the max: nowhere along the line is it lower
-            _normalise_scale(p, t, X)
-            return residuals(p, t, X, norm)
+            return _normalised_errors(p, t, X, norm)
         t_try = t + alpha * dt
         X_try = X + alpha * dX
-        _normalise_scale(p, t_try, X_try)
-        err = residuals(p, t_try, X_try, norm)
+        err = _normalised_errors(p, t_try, X_try, norm)
         top = float(err[screened].max())
         if float(err.max()) <= top:
             t[:] = t_try
@@ -213,8 +217,7 @@ def _extrapolate(p: Problem, t, X, dt, dX, norm: str, all_obs: np.ndarray) -> np
     if alpha > 0.0 and np.isfinite(f_new):
         t += alpha * dt
         X += alpha * dX
-    _normalise_scale(p, t, X)
-    return residuals(p, t, X, norm)
+    return _normalised_errors(p, t, X, norm)
 
 
 class _Joint:
@@ -669,8 +672,7 @@ def solve(
         if opts.extrapolate:
             err = _extrapolate(p, t, X, t - t_prev, X - X_prev, opts.norm, all_obs)
         else:
-            _normalise_scale(p, t, X)
-            err = residuals(p, t, X, opts.norm)
+            err = _normalised_errors(p, t, X, opts.norm)
         f_new = float(err.max())
         stalled = not (f_new < f * (1.0 - opts.stall_rel))
         decrease = max(0.0, (f - f_new) / f) if f > 0.0 else 0.0
