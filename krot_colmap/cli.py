@@ -7,6 +7,7 @@ internal failure, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 
@@ -240,14 +241,13 @@ def _run_solve(args: argparse.Namespace) -> int:
     )
     bar = _progress(args)
     try:
-        with _redirect(bar):
+        with _redirect(bar), _interrupts.work():
             report = solve_model(
                 args.input_model, args.output_dir, opts,
                 progress=_interrupts.checked_sweep(bar.sweep if bar else None),
                 step=_interrupts.checked(bar.step if bar else None),
             )  # fmt: skip
     finally:
-        _interrupts.deferring = False
         if bar is not None:
             bar.close()
     if not args.quiet:
@@ -258,8 +258,6 @@ def _run_solve(args: argparse.Namespace) -> int:
 
 def _redirect(bar: _Steps | None):
     """Log lines above the progress line instead of through it."""
-    import contextlib
-
     if bar is None:
         return contextlib.nullcontext()
     from tqdm.contrib.logging import logging_redirect_tqdm
@@ -274,15 +272,13 @@ def _run_report(args: argparse.Namespace) -> int:
         raise ValueError("--num-overlays must be >= 0")
     bar = _progress(args)
     try:
-        with _redirect(bar):
+        with _redirect(bar), _interrupts.work():
             result = report_model(
                 args.model, args.reference, args.images, args.out, norm=args.norm,
                 num_overlays=args.num_overlays, overwrite=args.overwrite,
                 step=_interrupts.checked(bar.step if bar else None),
             )  # fmt: skip
-        _interrupts.check()  # one deferred during the last step
     finally:
-        _interrupts.deferring = False
         if bar is not None:
             bar.close()
     print(format_report(result))
@@ -436,6 +432,19 @@ class _Interrupts:
         if signal.getsignal(signal.SIGINT) == self._on_sigint:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
+    @contextlib.contextmanager
+    def work(self):
+        """Around the command's work (reading to writing): a Ctrl-C deferred during its
+        last step is raised as it ends; once it has ended, its output written, a later
+        one (as the summary prints, the progress line closes) changes nothing and is
+        ignored (:meth:`finished`).  Where it raises, the deferring ends with it."""
+        try:
+            yield
+            self.check()
+        finally:
+            self.deferring = False
+        self.finished()
+
     def check(self) -> None:
         """A safe point: raise the Ctrl-C recorded so far (deferred, or swallowed by a callback)."""
         if self.seen:
@@ -520,7 +529,6 @@ def _exit_now(code: int) -> None:
     exit handlers, 54 ms of a warm ``solve`` of a small model against 17 ms for
     the process's own end (medians of 8).
     """
-    import contextlib
     import os
 
     logging.shutdown()

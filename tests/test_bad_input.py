@@ -258,6 +258,36 @@ def test_a_ctrl_c_that_a_callback_swallowed_still_ends_the_command(tmp_path, mon
     assert reports == [other]
 
 
+def test_a_ctrl_c_after_the_model_is_written_changes_nothing(tmp_path, capsys, monkeypatch):
+    """Once the model is written, a Ctrl-C (here as the summary prints) is ignored: the
+    command ends as it would have, exit 0 with its output in place, and does not say
+    that nothing was written."""
+    from krot_colmap import cli, pipeline
+
+    seen = cli._Interrupts()
+    monkeypatch.setattr(cli, "_interrupts", seen)
+    real_summary = pipeline.summary
+
+    def interrupted_summary(report):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_summary(report)
+
+    monkeypatch.setattr(pipeline, "summary", interrupted_summary)
+    previous, previous_hook = signal.getsignal(signal.SIGINT), sys.unraisablehook
+    out = tmp_path / "out"
+    try:
+        seen.install()
+        assert signal.getsignal(signal.SIGINT) == seen._on_sigint
+        assert main(["solve", str(SAMPLES / "sacre-coeur"), str(out), "--json-only"]) == 0
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = previous_hook
+    captured = capsys.readouterr()
+    assert f"wrote {out}" in captured.out and "interrupted" not in captured.err
+    assert (out / "report.json").is_file() and (out / "images.bin").is_file()
+
+
 def test_a_ctrl_c_in_the_solve_waits_for_a_safe_point_and_a_second_one_does_not():
     """During the steps that call kernels the first SIGINT is only recorded (raised
     inside numba's dispatcher it could crash the process), and raised at the next
