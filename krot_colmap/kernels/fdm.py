@@ -19,7 +19,7 @@ from ._jit import jit, jit_inline
 from .kkt import kkt_polish, row_at
 from .line_search import line_search
 from .meb import meb_center
-from .residuals import norm_value, num_pieces, piece_signs
+from .residuals import SURELY_BELOW, norm_value, num_pieces, piece_signs
 
 FDM_EPS_START = 1e-2
 FDM_EPS_MIN = 1e-7
@@ -156,7 +156,7 @@ def _fdm_solve(A, b, c, d, n, x, norm, eps_start, eps_min, tol_center, max_iter)
         thresh = f * (1.0 - eps)
         # a residual this far below the band has no piece in it (no piece exceeds its
         # residual; the margin covers the rounding of a piece's value below)
-        skip = thresh * (1.0 - 1e-12)
+        skip = thresh * SURELY_BELOW
         k = 0
         for i in range(n):
             if vz[i] < skip:

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from ._jit import jit
-from .residuals import num_pieces, piece_signs
+from .residuals import SURELY_BELOW, num_pieces, piece_signs
 
 MAX_ACTIVE = 4
 NEWTON_MAX_ITER = 12
@@ -144,7 +144,7 @@ def _below(A, b, c, d, x, i, lim):
     if not z > 0.0:
         return False
     e = lim * z
-    return u0 * u0 + u1 * u1 < e * e * (1.0 - 1e-12)
+    return u0 * u0 + u1 * u1 < e * e * SURELY_BELOW
 
 
 @jit

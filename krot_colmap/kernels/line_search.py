@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from ._jit import jit
-from .residuals import num_pieces, piece_signs
+from .residuals import SURELY_BELOW, num_pieces, piece_signs
 
 
 @jit
@@ -70,7 +70,7 @@ def max_piece_in(u0, u1, z, w, start, stop, norm, alpha):
             v1 = u0[i, 0] + alpha * u1[i, 0]
             v2 = u0[i, 1] + alpha * u1[i, 1]
             lim = fmax * den
-            if v1 * v1 + v2 * v2 < lim * lim * (1.0 - 1e-12):
+            if v1 * v1 + v2 * v2 < lim * lim * SURELY_BELOW:
                 continue
         for q in range(P):
             # the value first, and the slope (two more divisions) only where the piece

@@ -24,6 +24,12 @@ from ._jit import jit, pjit
 
 NORM_CODES = {"2": 2, "1": 1, "inf": 0}
 
+# the factor that makes a screen's comparison stricter than the exact one (a
+# residual, or its square, against ``SURELY_BELOW`` times the bound): one that
+# passes is below the bound even after the rounding of the exact evaluation, so
+# the kernels that skip it (line_search, kkt, fdm) return what they would without
+SURELY_BELOW = 1.0 - 1e-12
+
 
 @jit
 def num_pieces(norm):
