@@ -141,6 +141,40 @@ def test_schur_system_is_the_dense_schur_complement_with_any_fixed_image():
         np.testing.assert_allclose(rhs, rhs_ref, rtol=0, atol=1e-9 * np.abs(rhs_ref).max())
 
 
+def test_schur_system_sorts_each_track_and_keeps_a_second_observation_in_one_image():
+    """The rows of a point are sorted by image inside the kernel: observations in
+    any order, and a point with two observations in one image (``build_problem`` keeps
+    both), give the dense Schur complement, the same with any number of slots."""
+    rng = np.random.default_rng(21)
+    R, focal, uv, oi, op, t, X, C = random_scene(rng, 7, 60, noise_px=2.0)
+    dup = np.flatnonzero(op == op[5])[:2]  # two observations of one point: each again,
+    uv = np.concatenate([uv, uv[dup] + rng.normal(0.0, 0.01, (dup.size, 2))])  # moved a little
+    oi = np.concatenate([oi, oi[dup]])
+    op = np.concatenate([op, op[dup]])
+    order = rng.permutation(op.size)  # tracks out of image order
+    p = build_problem(R, focal, uv[order], oi[order], op[order], np.arange(7) + 1, np.arange(60) + 100)
+    assert np.any(np.diff(p.obs_image[p.pt_obs])[np.diff(p.obs_point[p.pt_obs]) == 0] < 0)
+    weight = rng.uniform(0.3, 3.0, p.n_obs)
+    fixed = 2
+    free = [j for j in range(p.n_images) if j != fixed]
+    cam_index = np.full(p.n_images, -1)
+    cam_index[free] = np.arange(len(free))
+    n_t = 3 * len(free)
+    J, s = _dense_system(p, weight, cam_index)
+    H = J.T @ J
+    HXX_inv = np.linalg.inv(H[n_t:, n_t:])
+    S_ref = H[:n_t, :n_t] - H[:n_t, n_t:] @ HXX_inv @ H[n_t:, :n_t]
+    rhs_ref = s[:n_t] - H[:n_t, n_t:] @ HXX_inv @ s[n_t:]
+    args = (p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, len(free))
+    S, rhs, _, _ = schur_system(*args, 1)
+    scale = np.abs(S_ref).max()
+    np.testing.assert_allclose(S, S_ref, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(rhs, rhs_ref, rtol=0, atol=1e-9 * np.abs(rhs_ref).max())
+    for n_slots in (2, 3):
+        for a, b in zip(schur_system(*args, n_slots), (S, rhs), strict=False):
+            assert np.array_equal(a, b)
+
+
 def test_cholesky_solve_matches_numpy():
     rng = np.random.default_rng(11)
     for m in (1, 3, 40, 201):
