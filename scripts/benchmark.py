@@ -11,9 +11,10 @@ paper's start (``paper_init``) and from the default initialisation, 1 thread and
 threads (each after one untimed warm-up solve; the timed runs alternate between the
 two), timed to within 0.1 % of the certified optimum, with the peers (the convex
 bisection of ``tests/reference.py``, GLOMAP's global positioning and pycolmap bundle
-adjustment with rotations held constant) in the same run; a per-sweep profile; three
-single kernels (a compute-bound loop, the residual evaluation, the Schur system) at 1
-and at all threads, what the machine's other cores give compute-bound code and the solver's;
+adjustment with rotations held constant) in the same run; a per-sweep profile; four
+single kernels (a latency-bound and a throughput-bound loop, the residual evaluation,
+the Schur system) at 1 and at all threads, what the machine's other cores give
+compute-bound code and the solver's;
 (3) scaling on synthetic scenes from 12 k to 2.0 M observations and the largest real
 model, each in its own child process (peak RSS per size), each solve's end checked
 against a convex bracket of the optimum (Clarabel on whole tracks near the max, cached;
@@ -231,8 +232,38 @@ def pure_sweep_s(problem, t, X, threads, n=3):
 
 
 @functools.cache
+def _throughput_kernel():
+    """A throughput-bound parallel loop: each chunk multiplies and adds over its own
+    4 KB row (in the core's L1 cache, vectorised), as fast as the core's execution
+    units go; compiled once, on the first call.
+
+    Latency-bound code (:func:`_fma_chains_kernel`) leaves most of a core's units
+    idle, so two threads on one physical core (two hyperthreads, as a virtual
+    machine's two CPUs can be) still run it twice as fast; this loop gains from a
+    second thread only what a second core's own units give.
+    """
+    import numba
+
+    @numba.njit(parallel=True, cache=False, fastmath=True)
+    def rows(buf, reps):
+        for c in numba.prange(buf.shape[0]):
+            a = buf[c]
+            for _ in range(reps):
+                for i in range(a.shape[0]):
+                    a[i] = a[i] * 0.999999 + 1e-7
+        return buf[:, 0].sum()
+
+    return rows
+
+
+# the throughput probe's rows: this many float64 (4 KB) each, repeated this often
+THROUGHPUT_ROW = 512
+THROUGHPUT_REPS = 200_000
+
+
+@functools.cache
 def _fma_chains_kernel():
-    """A compute-bound parallel loop (four independent multiply-add chains per chunk,
+    """A latency-bound parallel loop (four independent multiply-add chains per chunk,
     no memory traffic), compiled once, on the first call."""
     import numba
 
@@ -325,15 +356,18 @@ def kernel_scaling(problem, t, X, threads, reps=5):
     """What ``threads`` threads gain over one on single kernels, in this run.
 
     A shared machine's second core gives the solver's kernels less than it gives
-    compute-bound code, and how much less moves with the neighbours: the
+    latency-bound code, and how much less moves with the neighbours: the
     solver's ratio is read against these.  Each kernel is timed at both thread
     counts in alternation (``reps`` each, after one untimed call at each), median.
 
     Returns
     -------
-    dict : per kernel ``{"one_s", "all_s", "ratio"}``: a compute-bound loop, the
-    residual evaluation of every observation and the Schur system of the linear
-    solve (two of the solver's kernels over every observation).
+    dict : per kernel ``{"one_s", "all_s", "ratio"}``: a latency-bound loop and a
+    throughput-bound one (each thread its own equal share: the ratio is the
+    speed-up), the residual evaluation of every observation and the Schur system
+    of the linear solve (two of the solver's kernels over every observation).
+    The two loops bound what the machine gives: two hyperthreads of one core run
+    the first about 2x, the second well under.
     """
     from krot_colmap.kernels.linear import schur_system
     from krot_colmap.kernels.residuals import NORM_CODES, depths, reprojection_errors
@@ -345,8 +379,11 @@ def kernel_scaling(problem, t, X, threads, reps=5):
     depths(p.R, p.obs_image, p.obs_point, t, X, dep)
     weight = 1.0 / np.maximum(np.abs(dep), 1e-12)
     cam_index = np.arange(p.n_images, dtype=np.int64) - 1  # image 0 fixed
+    # the two loops' work is split over the threads (each row a thread's), fixed in total
+    row_buf = np.ones((threads, THROUGHPUT_ROW))
     kernels = {
         "compute_bound_loop": lambda n: _fma_chains_kernel()(2 * threads, 4_000_000),
+        "throughput_bound_loop": lambda n: _throughput_kernel()(row_buf, THROUGHPUT_REPS),
         "residuals": lambda n: reprojection_errors(p.R, p.focal, p.uv, p.obs_image, p.obs_point, t, X, code, err),
         "schur_system": lambda n: schur_system(
             p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index,
@@ -1059,8 +1096,8 @@ def _kernel_scaling_txt(ks, n_all) -> str:
     """The threads row's note on single kernels in the same run (:func:`kernel_scaling`)."""
     if not ks:
         return ""
-    names = {"compute_bound_loop": "a compute-bound loop", "residuals": "the residual evaluation",
-             "schur_system": "the Schur system"}  # fmt: skip
+    names = {"compute_bound_loop": "a latency-bound loop", "throughput_bound_loop": "a throughput-bound loop",
+             "residuals": "the residual evaluation", "schur_system": "the Schur system"}  # fmt: skip
     parts = [f"{names.get(k, k)} {_fmt(v['ratio'], 'x')}" for k, v in ks.items()]
     return f"; single kernels in this run, {n_all} threads vs 1: " + ", ".join(parts)
 
@@ -1366,7 +1403,11 @@ def to_markdown(res, rows):
             lines += [
                 "",
                 "Single kernels at 1 thread and at all threads in this run (alternating, medians): what the "
-                "machine's second core gives compute-bound code and the solver's kernels here.",
+                "machine's second core gives compute-bound code and the solver's kernels here. The "
+                "latency-bound loop (four dependent multiply-add chains a chunk) leaves a core's units "
+                "mostly idle; the throughput-bound one (each thread over its own 4 KB row) keeps them busy, "
+                "so it gains from a second thread only what a second core's own units give: two "
+                "hyperthreads of one core run the first about 2x faster, the second well under.",
                 "",
                 _md_table(
                     ["kernel", "1 thread", "all threads", "ratio"],

@@ -40,7 +40,7 @@ def test_benchmark_quick_writes_json_and_markdown(tmp_path):
     scaling = tw.get("kernel_scaling")
     assert (scaling is None) == (res["meta"]["numba_threads"] == 1)
     if scaling is not None:
-        assert set(scaling) == {"compute_bound_loop", "residuals", "schur_system"}
+        assert set(scaling) == {"compute_bound_loop", "throughput_bound_loop", "residuals", "schur_system"}
         assert all(v["one_s"] > 0 and v["all_s"] > 0 and v["ratio"] > 0 for v in scaling.values())
         assert "single kernels in this run" in (out / "benchmark.md").read_text()
     assert "error" not in tw["profile"], tw["profile"]  # it uses private solver API
