@@ -45,9 +45,13 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     weighted rows of each of its observations, sorted by their image's position
     among the free ones.  Then each thread owns the rows of the free
     images ``c`` with ``c % n_slots == slot``, walks every point and adds the
-    point's coupling blocks ``(c, c2 >= c)`` to its own rows only, in point order (the
-    sorted rows from ``c``'s on: no test of ``c2`` a pair): the
-    result is the same bit for bit with any number of threads.  The upper 3x3
+    point's coupling blocks ``(c, c2 >= c)`` to its own rows only (the sorted rows
+    from ``c``'s on: no test of ``c2`` a pair), every thread in the same order: the
+    result is the same bit for bit with any number of threads.  That order is by
+    each point's first image, so that points seen by nearby images come together
+    and the blocks they update stay in the caches: on Lund (L)'s shape, whose
+    729,028 packed blocks (52 MB) do not fit them, the pairs took 46-67 ns each at
+    one thread in input order, 17 ns in this one.  The upper 3x3
     blocks are summed in a packed array of their own, block row after block
     row, each block's nine entries together (one or two cache lines and one
     page, where the rows of ``S`` put them on three pages), and copied into
@@ -91,6 +95,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
             for k in range(blk * POINT_BLOCK, min(n_points, (blk + 1) * POINT_BLOCK)):
                 _point_pass(R, focal, uv, obs_image, pt_ptr, pt_obs, weight, cam_index, k, rows, col,
                             Hkk_inv, sk_all, hs_all)  # fmt: skip
+    order = _points_by_first_image(pt_ptr, col, n_free)
     n_slots = max(min(n_slots, n_free), 1)
     # each slot sums its part of rhs in a row of its own: the entries of two slots'
     # images share cache lines, which writes from both threads would pass to and fro
@@ -98,7 +103,7 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
     blocks = np.zeros((n_free * (n_free + 1) // 2, 3, 3))
     for slot in prange(n_slots):
         _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
-                    rows, Hkk_inv, hs_all, n_free, blocks, rhs_slot[slot])  # fmt: skip
+                    rows, Hkk_inv, hs_all, n_free, blocks, rhs_slot[slot], order)  # fmt: skip
     for c in range(n_free):
         for a in range(3):
             rhs[3 * c + a] = rhs_slot[c % n_slots, 3 * c + a]
@@ -114,6 +119,30 @@ def schur_system(R, focal, uv, obs_image, obs_point, pt_ptr, pt_obs, weight, cam
                     S[3 * c1 + a, 3 * c2 + b] = blk[a, b]
                     S[3 * c2 + b, 3 * c1 + a] = blk[a, b]
     return S, rhs, Hkk_inv, sk_all
+
+
+@jit
+def _points_by_first_image(pt_ptr, col, n_free):
+    """The points ordered by the first free image of their sorted rows (a counting
+    sort, stable; points of the fixed image only last)."""
+    n_points = pt_ptr.shape[0] - 1
+    first = np.empty(n_points, dtype=np.int64)
+    count = np.zeros(n_free + 2, dtype=np.int64)
+    for k in range(n_points):
+        c = n_free
+        for e in range(pt_ptr[k], pt_ptr[k + 1]):
+            if col[e] >= 0:
+                c = col[e]
+                break
+        first[k] = c
+        count[c + 1] += 1
+    for c in range(n_free + 1):
+        count[c + 1] += count[c]
+    order = np.empty(n_points, dtype=np.int64)
+    for k in range(n_points):
+        order[count[first[k]]] = k
+        count[first[k]] += 1
+    return order
 
 
 @jit
@@ -214,11 +243,12 @@ def _inv3_sym(m00, m01, m02, m11, m12, m22, out):
 
 @jit
 def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_slots,
-                rows, Hkk_inv, hs_all, n_free, blocks, rhs):  # fmt: skip
+                rows, Hkk_inv, hs_all, n_free, blocks, rhs, order):  # fmt: skip
     """The block rows of :func:`schur_system` owned by ``slot`` (free images
     ``c % n_slots == slot``), summed into ``blocks`` (the packed upper 3x3 blocks,
     :func:`_block_index`); ``rows`` and ``col`` (n_obs,) (``cam_index`` of each row's
-    image) are sorted by ``col`` within each point's range."""
+    image) are sorted by ``col`` within each point's range; the points are taken
+    in ``order``."""
     n_points = pt_ptr.shape[0] - 1
     # camera diagonal blocks and their part of s
     BtB = np.empty((3, 3))
@@ -233,7 +263,8 @@ def _schur_rows(focal, uv, obs_image, pt_ptr, weight, cam_index, col, slot, n_sl
             for b in range(3):
                 blk[a, b] += BtB[a, b]
         rhs[3 * c + 2] += 1.0
-    for k in range(n_points):
+    for kk in range(n_points):
+        k = order[kk]
         H = Hkk_inv[k]
         hs0 = hs_all[k, 0]
         hs1 = hs_all[k, 1]
