@@ -55,6 +55,21 @@ def _dense_system(p, weight, cam_index):
     return J, s
 
 
+def _dense_schur(p, weight, fixed):
+    """``(cam_index, S_ref, rhs_ref)``: the free images' positions with ``fixed`` the gauge,
+    and ``H_tt - H_tX H_XX^-1 H_Xt`` and ``s_t - H_tX H_XX^-1 s_X`` of :func:`_dense_system`."""
+    free = [j for j in range(p.n_images) if j != fixed]
+    cam_index = np.full(p.n_images, -1)
+    cam_index[free] = np.arange(len(free))
+    n_t = 3 * len(free)
+    J, s = _dense_system(p, weight, cam_index)
+    H = J.T @ J
+    HXX_inv = np.linalg.inv(H[n_t:, n_t:])
+    S_ref = H[:n_t, :n_t] - H[:n_t, n_t:] @ HXX_inv @ H[n_t:, :n_t]
+    rhs_ref = s[:n_t] - H[:n_t, n_t:] @ HXX_inv @ s[n_t:]
+    return cam_index, S_ref, rhs_ref
+
+
 def _bent_start(p, t, X, rng, amount=0.15):
     """The true solution bent at large scale: a smooth warp of the points, cameras moved too."""
     Xb = X + amount * np.sin(X[:, [1, 2, 0]]) * np.array([1.0, -0.7, 0.5])
@@ -121,20 +136,13 @@ def test_schur_system_is_the_dense_schur_complement_with_any_fixed_image():
     p, t, X, rng = _scene(8, noise_px=2.0, n_im=8, n_pt=70)
     weight = rng.uniform(0.3, 3.0, p.n_obs)
     for fixed in (3, p.n_images - 1):
-        free = [j for j in range(p.n_images) if j != fixed]
-        cam_index = np.full(p.n_images, -1)
-        cam_index[free] = np.arange(len(free))
-        n_t = 3 * len(free)
-        J, s = _dense_system(p, weight, cam_index)
-        H = J.T @ J
-        HXX_inv = np.linalg.inv(H[n_t:, n_t:])
-        S_ref = H[:n_t, :n_t] - H[:n_t, n_t:] @ HXX_inv @ H[n_t:, :n_t]
-        rhs_ref = s[:n_t] - H[:n_t, n_t:] @ HXX_inv @ s[n_t:]
+        cam_index, S_ref, rhs_ref = _dense_schur(p, weight, fixed)
+        n_free = p.n_images - 1
         S, rhs, _, _ = schur_system(
-            p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, len(free), 2
+            p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, n_free, 2
         )  # fmt: skip
         scale = np.abs(S_ref).max()
-        off = np.kron(1 - np.eye(len(free)), np.ones((3, 3))).astype(bool)
+        off = np.kron(1 - np.eye(n_free), np.ones((3, 3))).astype(bool)
         assert np.array_equal(S[off], S.T[off])
         np.testing.assert_allclose(S, S.T, rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(S, S_ref, rtol=0, atol=1e-9 * scale)
@@ -155,17 +163,8 @@ def test_schur_system_sorts_each_track_and_keeps_a_second_observation_in_one_ima
     p = build_problem(R, focal, uv[order], oi[order], op[order], np.arange(7) + 1, np.arange(60) + 100)
     assert np.any(np.diff(p.obs_image[p.pt_obs])[np.diff(p.obs_point[p.pt_obs]) == 0] < 0)
     weight = rng.uniform(0.3, 3.0, p.n_obs)
-    fixed = 2
-    free = [j for j in range(p.n_images) if j != fixed]
-    cam_index = np.full(p.n_images, -1)
-    cam_index[free] = np.arange(len(free))
-    n_t = 3 * len(free)
-    J, s = _dense_system(p, weight, cam_index)
-    H = J.T @ J
-    HXX_inv = np.linalg.inv(H[n_t:, n_t:])
-    S_ref = H[:n_t, :n_t] - H[:n_t, n_t:] @ HXX_inv @ H[n_t:, :n_t]
-    rhs_ref = s[:n_t] - H[:n_t, n_t:] @ HXX_inv @ s[n_t:]
-    args = (p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, len(free))
+    cam_index, S_ref, rhs_ref = _dense_schur(p, weight, fixed=2)
+    args = (p.R, p.focal, p.uv, p.obs_image, p.obs_point, p.pt_ptr, p.pt_obs, weight, cam_index, p.n_images - 1)
     S, rhs, _, _ = schur_system(*args, 1)
     scale = np.abs(S_ref).max()
     np.testing.assert_allclose(S, S_ref, rtol=0, atol=1e-9 * scale)
